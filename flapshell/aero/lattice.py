@@ -25,6 +25,21 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def array_namespace(*arrays):
+    """``jax.numpy`` if any argument is a JAX array (traced or concrete), else ``numpy``.
+
+    The lattice and load relations are written once against this namespace, so that the
+    forward solver runs them on NumPy arrays and the sensitivity code differentiates the same
+    functions with JAX.
+    """
+    for x in arrays:
+        if type(x).__module__.startswith("jax"):
+            import jax.numpy as jnp
+
+            return jnp
+    return np
+
+
 @dataclass(frozen=True)
 class PanelGeometry:
     """Lattice quantities of one wing configuration (all inertial frame, SI units).
@@ -53,10 +68,10 @@ class PanelGeometry:
 
 def ring_corners(P: np.ndarray) -> np.ndarray:
     """(nc+1, ns+1, 3) ring corners: panel quarter-chord lines, trailing row a quarter panel aft."""
-    R = np.empty_like(P)
-    R[:-1] = P[:-1] + 0.25 * (P[1:] - P[:-1])
-    R[-1] = P[-1] + 0.25 * (P[-1] - P[-2])
-    return R
+    xp = array_namespace(P)
+    inner = P[:-1] + 0.25 * (P[1:] - P[:-1])
+    last = P[-1] + 0.25 * (P[-1] - P[-2])
+    return xp.concatenate([inner, last[None]], axis=0)
 
 
 def collocation_points(P: np.ndarray) -> np.ndarray:
@@ -67,13 +82,14 @@ def collocation_points(P: np.ndarray) -> np.ndarray:
 
 def panel_geometry(P: np.ndarray) -> PanelGeometry:
     """All lattice quantities of the wing whose panel corner nodes are ``P`` (nc+1, ns+1, 3)."""
-    P = np.asarray(P, dtype=float)
+    xp = array_namespace(P)
+    P = xp.asarray(P, dtype=float)
     if P.ndim != 3 or P.shape[2] != 3 or P.shape[0] < 2 or P.shape[1] < 2:
         raise ValueError(f"panel nodes must have shape (n_chord+1, n_span+1, 3), got {P.shape}")
     d1 = P[1:, 1:] - P[:-1, :-1]
     d2 = P[:-1, 1:] - P[1:, :-1]
-    cr = np.cross(d1, d2)
-    norm = np.linalg.norm(cr, axis=-1)
+    cr = xp.cross(d1, d2)
+    norm = xp.linalg.norm(cr, axis=-1)
     normals = cr / norm[..., None]
     areas = 0.5 * norm
     lead_mid = 0.5 * (P[:-1, :-1] + P[:-1, 1:])
@@ -82,8 +98,8 @@ def panel_geometry(P: np.ndarray) -> PanelGeometry:
     outb_mid = 0.5 * (P[:-1, 1:] + P[1:, 1:])
     tc = trail_mid - lead_mid
     ts = outb_mid - inb_mid
-    d_chord = np.linalg.norm(tc, axis=-1)
-    d_span = np.linalg.norm(ts, axis=-1)
+    d_chord = xp.linalg.norm(tc, axis=-1)
+    d_span = xp.linalg.norm(ts, axis=-1)
     return PanelGeometry(
         corners=ring_corners(P),
         collocation=collocation_points(P),
@@ -101,11 +117,12 @@ def lattice_segments(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     n_seg = (m+1) n spanwise segments followed by m (n+1) chordwise segments.
     """
+    xp = array_namespace(R)
     a_span = R[:, :-1].reshape(-1, 3)
     b_span = R[:, 1:].reshape(-1, 3)
     a_chord = R[:-1, :].reshape(-1, 3)
     b_chord = R[1:, :].reshape(-1, 3)
-    return np.concatenate([a_span, a_chord]), np.concatenate([b_span, b_chord])
+    return xp.concatenate([a_span, a_chord]), xp.concatenate([b_span, b_chord])
 
 
 def n_spanwise_segments(m: int, n: int) -> int:
@@ -119,14 +136,11 @@ def segment_strengths(g: np.ndarray) -> np.ndarray:
     Spanwise segment at corner row i: g[i, j] - g[i-1, j]; chordwise segment at column j:
     g[i, j-1] - g[i, j] (rings outside the lattice have zero strength).
     """
+    xp = array_namespace(g)
     m, n = g.shape
-    span = np.zeros((m + 1, n))
-    span[:-1] += g
-    span[1:] -= g
-    chord = np.zeros((m, n + 1))
-    chord[:, 1:] += g
-    chord[:, :-1] -= g
-    return np.concatenate([span.ravel(), chord.ravel()])
+    span = xp.pad(g, ((0, 1), (0, 0))) - xp.pad(g, ((1, 0), (0, 0)))
+    chord = xp.pad(g, ((0, 0), (1, 0))) - xp.pad(g, ((0, 0), (0, 1)))
+    return xp.concatenate([span.ravel(), chord.ravel()])
 
 
 def incidence_matrix(m: int, n: int) -> np.ndarray:

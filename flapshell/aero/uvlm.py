@@ -28,6 +28,7 @@ import scipy.linalg as sla
 from flapshell.aero.biot_savart import segment_normal_influence, segment_velocities
 from flapshell.aero.lattice import (
     PanelGeometry,
+    array_namespace,
     collocation_points,
     incidence_matrix,
     lattice_segments,
@@ -177,16 +178,12 @@ def _corners_transpose(F_R: np.ndarray) -> np.ndarray:
     return F
 
 
-def _centres_transpose(F_c: np.ndarray) -> np.ndarray:
+def _centres_transpose(F_c):
     """Transpose of the panel-centre map (mean of the four corners): panel -> node forces."""
-    nc, ns, _ = F_c.shape
-    F = np.zeros((nc + 1, ns + 1, 3))
+    xp = array_namespace(F_c)
     q = 0.25 * F_c
-    F[:-1, :-1] += q
-    F[1:, :-1] += q
-    F[:-1, 1:] += q
-    F[1:, 1:] += q
-    return F
+    return (xp.pad(q, ((0, 1), (0, 1), (0, 0))) + xp.pad(q, ((1, 0), (0, 1), (0, 0)))
+            + xp.pad(q, ((0, 1), (1, 0), (0, 0))) + xp.pad(q, ((1, 0), (1, 0), (0, 0))))
 
 
 def _segment_midpoint_transpose(F_seg: np.ndarray, nc: int, ns: int) -> np.ndarray:
@@ -203,21 +200,61 @@ def _segment_midpoint_transpose(F_seg: np.ndarray, nc: int, ns: int) -> np.ndarr
 
 
 def pressure_jump(sol: Solution, gamma_prev: np.ndarray, dt: float, rho: float) -> np.ndarray:
+    """Pressure jump (nc, ns) Pa of a solved step (see :func:`pressure_jump_from`)."""
+    return pressure_jump_from(sol.geometry, sol.gamma, gamma_prev, sol.v_kin + sol.v_wake, dt, rho)
+
+
+def pressure_jump_from(geom: PanelGeometry, g, gamma_prev, Q, dt: float, rho: float):
     """Pressure jump (nc, ns) Pa by the unsteady Bernoulli equation (K&P Eq. 13.37).
 
-    dp = rho [ (Q . tau_c) dGamma_c / dc + (Q . tau_s) dGamma_s / db + dGamma/dt ], where Q is
-    the kinematic plus wake-induced velocity at the collocation point, dGamma_c and dGamma_s
-    are the backward differences chordwise (from the leading edge) and spanwise (from the
-    root), and dGamma/dt is the backward difference in time.
+    dp = rho [ (Q . tau_c) dGamma_c / dc + (Q . tau_s) dGamma_s / db + dGamma/dt ], where Q
+    (nc, ns, 3) is the kinematic plus wake-induced velocity at the collocation point,
+    dGamma_c and dGamma_s are the backward differences chordwise (from the leading edge) and
+    spanwise (from the root), and dGamma/dt is the backward difference in time. NumPy or JAX.
     """
-    g = sol.gamma
-    geom = sol.geometry
-    dgc = np.diff(g, axis=0, prepend=0.0)
-    dgs = np.diff(g, axis=1, prepend=0.0)
-    Q = sol.v_kin + sol.v_wake
-    qc = np.einsum("ijk,ijk->ij", Q, geom.tau_chord)
-    qs = np.einsum("ijk,ijk->ij", Q, geom.tau_span)
+    xp = array_namespace(g, Q, geom.normals)
+    dgc = xp.diff(g, axis=0, prepend=0.0)
+    dgs = xp.diff(g, axis=1, prepend=0.0)
+    qc = xp.einsum("ijk,ijk->ij", Q, geom.tau_chord)
+    qs = xp.einsum("ijk,ijk->ij", Q, geom.tau_span)
     return rho * (qc * dgc / geom.d_chord + qs * dgs / geom.d_span + (g - gamma_prev) / dt)
+
+
+def pressure_method_loads(geom: PanelGeometry, gamma, gamma_prev, v_kin, v_wake, w, dt: float, rho: float):
+    """Nodal forces (nc+1, ns+1, 3) N and pressure jump (nc, ns) of the pressure method.
+
+    The local part of :func:`aero_loads` ("pressure"), given the induced velocities at the
+    collocation points: ``v_kin`` (free stream minus surface velocity), ``v_wake`` (wake),
+    ``w`` (streamwise segments of wing and wake), all (nc, ns, 3). NumPy or JAX (the
+    sensitivity code differentiates this function).
+    """
+    xp = array_namespace(gamma, v_kin, v_wake, w, geom.normals)
+    dp = pressure_jump_from(geom, gamma, gamma_prev, v_kin + v_wake, dt, rho)
+    gdot = (gamma - gamma_prev) / dt
+    n = geom.normals
+    e_d = v_kin / xp.linalg.norm(v_kin, axis=-1, keepdims=True)
+    sin_a = xp.einsum("ijk,ijk->ij", n, e_d)
+    e_l = n - sin_a[..., None] * e_d
+    e_l = e_l / xp.linalg.norm(e_l, axis=-1, keepdims=True)
+    cos_a = xp.einsum("ijk,ijk->ij", n, e_l)
+    w_l = xp.einsum("ijk,ijk->ij", w, e_l)
+    dgc = xp.diff(gamma, axis=0, prepend=0.0)
+    lift = (dp * geom.areas * cos_a)[..., None] * e_l
+    drag = (rho * (gdot * geom.areas * sin_a - w_l * dgc * geom.d_span))[..., None] * e_d
+    return _centres_transpose(lift + drag), dp
+
+
+def streamwise_segments(geom: PanelGeometry, gamma, wake_grid, wake_strengths):
+    """(a, b, gamma) of the streamwise (chordwise) segments of wing and wake (pressure method)."""
+    nc, ns = geom.shape
+    a, b = lattice_segments(geom.corners)
+    n_sp = n_spanwise_segments(nc, ns)
+    g_w = segment_strengths(gamma)
+    wa, wb = lattice_segments(wake_grid)
+    n_wsp = n_spanwise_segments(wake_strengths.shape[0], ns)
+    g_ww = segment_strengths(wake_strengths)
+    return (np.concatenate([a[n_sp:], wa[n_wsp:]]), np.concatenate([b[n_sp:], wb[n_wsp:]]),
+            np.concatenate([g_w[n_sp:], g_ww[n_wsp:]]))
 
 
 def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, params: AeroParams) -> Loads:
@@ -237,33 +274,11 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
     geom = sol.geometry
     nc, ns = geom.shape
     rho = params.rho
-    dp = pressure_jump(sol, gamma_prev, dt, rho)
-    gdot = (sol.gamma - gamma_prev) / dt
-    n = geom.normals
     if params.force_method == "pressure":
-        vk = sol.v_kin
-        e_d = vk / np.linalg.norm(vk, axis=-1, keepdims=True)
-        sin_a = np.einsum("ijk,ijk->ij", n, e_d)
-        e_l = n - sin_a[..., None] * e_d
-        e_l /= np.linalg.norm(e_l, axis=-1, keepdims=True)
-        cos_a = np.einsum("ijk,ijk->ij", n, e_l)
-        # Streamwise (chordwise) segments of wing and wake.
-        a, b = lattice_segments(geom.corners)
-        n_sp = n_spanwise_segments(nc, ns)
-        g_w = segment_strengths(sol.gamma)
-        wa, wb = lattice_segments(sol.wake_grid)
-        n_wsp = n_spanwise_segments(sol.wake_strengths.shape[0], ns)
-        g_ww = segment_strengths(sol.wake_strengths)
-        sa = np.concatenate([a[n_sp:], wa[n_wsp:]])
-        sb = np.concatenate([b[n_sp:], wb[n_wsp:]])
-        sg = np.concatenate([g_w[n_sp:], g_ww[n_wsp:]])
+        sa, sb, sg = streamwise_segments(geom, sol.gamma, sol.wake_grid, sol.wake_strengths)
         w = segment_velocities(geom.collocation.reshape(-1, 3), sa, sb, sg, params.core, params.mirror)
-        w_l = np.einsum("ijk,ijk->ij", w.reshape(nc, ns, 3), e_l)
-        dgc = np.diff(sol.gamma, axis=0, prepend=0.0)
-        lift = (dp * geom.areas * cos_a)[..., None] * e_l
-        drag = (rho * (gdot * geom.areas * sin_a - w_l * dgc * geom.d_span))[..., None] * e_d
-        F_panel = lift + drag
-        F_nodes = _centres_transpose(F_panel)
+        F_nodes, dp = pressure_method_loads(geom, sol.gamma, gamma_prev, sol.v_kin, sol.v_wake,
+                                            w.reshape(nc, ns, 3), dt, rho)
     elif params.force_method == "kutta-joukowski":
         a, b = lattice_segments(geom.corners)
         n_sp = n_spanwise_segments(nc, ns)
@@ -286,7 +301,9 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
         v_mid = 0.5 * (sa_v + sb_v)
         v_loc = params.v_inf[None, :] - v_mid + v_ind
         F_seg = rho * g_seg[:, None] * np.cross(v_loc, b - a)
-        F_unst = (rho * gdot * geom.areas)[..., None] * n
+        dp = pressure_jump(sol, gamma_prev, dt, rho)
+        gdot = (sol.gamma - gamma_prev) / dt
+        F_unst = (rho * gdot * geom.areas)[..., None] * geom.normals
         F_nodes = _corners_transpose(_segment_midpoint_transpose(F_seg, nc, ns)) + _centres_transpose(F_unst)
     else:
         raise ValueError(f"force_method = {params.force_method!r} is not 'pressure' or 'kutta-joukowski'")
