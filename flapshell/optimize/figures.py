@@ -1,0 +1,185 @@
+"""Figures of the optimization study (Stanford & Beran 2013, section 6).
+
+* :func:`plot_convergence`: objective and constraints against the MMA iteration (Fig. 8);
+* :func:`plot_thickness_maps`: element-wise thickness (mm) on the planform (Figs. 9, 12, 13, 15);
+* :func:`plot_phase`: ``C_T`` and ``C_P`` against the flapping angle over the last cycle,
+  baseline against thrust- and power-optimal designs (Fig. 10);
+* :func:`plot_tip_comparison`: trailing-edge wingtip out-of-plane displacement ``w / c`` and
+  twist (rotation about the spanwise body axis y, degrees) over the last cycle (Figs. 11, 14).
+
+The last two read the per-step histories of ``flapshell simulate`` results folders
+(``history.csv`` columns ``t_over_T``, ``beta`` (rad), ``CT``, ``CP``, ``tip_w_m``,
+``tip_ry_rad``; :func:`load_run` reads one). Matplotlib's object API on an Agg canvas, as
+:mod:`flapshell.plots`: no pyplot state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = ["load_run", "last_cycle", "plot_convergence", "plot_thickness_maps", "plot_phase",
+           "plot_tip_comparison"]
+
+_STYLES = {"baseline": dict(color="0.2", ls="-"), "max-thrust": dict(color="tab:red", ls="--"),
+           "min-power": dict(color="tab:blue", ls="-.")}
+
+
+def _save(fig: Figure, path: str | Path) -> None:
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=120, bbox_inches="tight", format="png")
+
+
+def load_run(folder: str | Path) -> dict:
+    """``{"history": columns, "steps_per_cycle": int, "chord": m, "summary": dict}`` of a
+    ``flapshell simulate`` results folder."""
+    from flapshell.io import read_results
+
+    res = read_results(folder)
+    cfg = res["summary"]["config"]
+    return {"history": res["history"], "summary": res["summary"],
+            "steps_per_cycle": int(cfg["time"]["steps_per_cycle"]),
+            "chord": float(cfg["wing"]["chord"])}
+
+
+def last_cycle(history: Mapping[str, np.ndarray], steps_per_cycle: int) -> dict[str, np.ndarray]:
+    """The columns of ``history`` restricted to the last ``steps_per_cycle`` steps."""
+    return {k: np.asarray(v)[-steps_per_cycle:] for k, v in history.items()}
+
+
+def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: float, CP0: float,
+                     path: str | Path, title: str = "") -> None:
+    """Convergence history (paper Fig. 8) from the columns of ``convergence.csv``.
+
+    Top: the objective in physical units (``CT_ave`` for max-thrust, ``CP_ave`` for min-power)
+    with its baseline value. Middle: the constraint functions as ratios to their limits
+    (``mass / mass0`` and, for min-power, ``CT_ave / CT0``), feasible side below/above 1.
+    Bottom: KKT residual and maximum violation (log scale).
+    """
+    it = np.asarray(conv["iteration"])
+    fig = Figure(figsize=(6.5, 7.5))
+    ax = fig.subplots(3, 1, sharex=True)
+    key, ref, label = (("CT_ave", CT0, "$C_{T,ave}$") if problem == "max-thrust"
+                       else ("CP_ave", CP0, "$C_{P,ave}$"))
+    ax[0].plot(it, conv[key], "o-", ms=3, label=f"objective {label}")
+    ax[0].axhline(ref, color="0.5", ls=":", label="baseline")
+    ax[0].set_ylabel(label)
+    ax[1].plot(it, conv["mass_ratio"], "s-", ms=3, label="mass / mass$_0$ (<= 1)")
+    if problem == "min-power":
+        ax[1].plot(it, conv["CT_ratio"], "^-", ms=3, label="$C_{T,ave}$ / $C_{T_0}$ (>= 1)")
+    ax[1].axhline(1.0, color="k", lw=0.6)
+    ax[1].set_ylabel("constraint ratio")
+    kkt = np.asarray(conv["kkt"], dtype=float)
+    finite = np.isfinite(kkt) & (kkt > 0)
+    if finite.any():
+        ax[2].semilogy(it[finite], kkt[finite], "o-", ms=3, label="KKT residual")
+    viol = np.asarray(conv["max_violation"], dtype=float)
+    pos = viol > 0
+    if pos.any():
+        ax[2].semilogy(it[pos], viol[pos], "x", label="max violation (scaled)")
+    ax[2].set_ylabel("residual")
+    ax[2].set_xlabel("MMA iteration")
+    for a in ax:
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
+    if title:
+        ax[0].set_title(title)
+    _save(fig, path)
+
+
+def plot_thickness_maps(mesh, designs: Mapping[str, np.ndarray], path: str | Path,
+                        bounds_mm: tuple[float, float] | None = None, clamped=None,
+                        title: str = "") -> None:
+    """Element-wise thickness maps (mm) on the wing planform (paper Figs. 9, 12, 13, 15).
+
+    mesh : :class:`flapshell.mesh.WingMesh`; designs : label -> (n_el,) thickness in m, one
+    panel each, sharing one colour scale (``bounds_mm`` if given). Span (y) runs to the right
+    from the root, chord (x) downwards from the leading edge; ``clamped`` node indices are
+    marked.
+    """
+    n = len(designs)
+    fig = Figure(figsize=(5.2 * n + 0.8, 3.4))
+    axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
+    x, y = mesh.nodes[:, 0], mesh.nodes[:, 1]
+    all_mm = np.concatenate([np.asarray(t, float) * 1e3 for t in designs.values()])
+    vmin, vmax = bounds_mm if bounds_mm is not None else (float(all_mm.min()), float(all_mm.max()))
+    pc = None
+    for ax, (label, t) in zip(axes, designs.items()):
+        t_mm = np.asarray(t, dtype=float) * 1e3
+        pc = ax.tripcolor(y * 1e3, x * 1e3, mesh.triangles, facecolors=t_mm, vmin=vmin, vmax=vmax,
+                          cmap="viridis", edgecolors="0.3", linewidth=0.15)
+        if clamped is not None and len(clamped):
+            ax.plot(y[clamped] * 1e3, x[clamped] * 1e3, "rs", ms=3, label="clamped nodes")
+            ax.legend(loc="lower right", fontsize=7)
+        ax.set_aspect("equal")
+        ax.invert_yaxis()  # leading edge at the top
+        ax.set_xlabel("span y (mm)")
+        ax.set_ylabel("chord x (mm)")
+        ax.set_title(f"{label}: {t_mm.min():.3g}-{t_mm.max():.3g} mm", fontsize=9)
+    fig.colorbar(pc, ax=list(axes), label="thickness (mm)", shrink=0.9)
+    if title:
+        fig.suptitle(title)
+    _save(fig, path)
+
+
+def _arrow(ax, x: np.ndarray, y: np.ndarray, color) -> None:
+    """An arrow along the curve at a quarter of its length: the direction of the phase loop."""
+    k = max(1, x.size // 4)
+    ax.annotate("", xy=(x[k], y[k]), xytext=(x[k - 1], y[k - 1]),
+                arrowprops=dict(arrowstyle="->", color=color, lw=1.5))
+
+
+def plot_phase(runs: Mapping[str, Mapping], path: str | Path, title: str = "") -> None:
+    """Time-periodic phase plots (paper Fig. 10): ``C_T`` and ``C_P`` against beta (deg).
+
+    runs : label -> :func:`load_run` dict (or any dict with ``history`` and
+    ``steps_per_cycle``); only the last cycle is drawn, closed, with an arrow for the
+    direction of the loop.
+    """
+    fig = Figure(figsize=(10, 4))
+    ax = fig.subplots(1, 2)
+    for label, run in runs.items():
+        h = last_cycle(run["history"], run["steps_per_cycle"])
+        b = np.degrees(np.asarray(h["beta"]))
+        style = _STYLES.get(label, {})
+        for a, key in zip(ax, ("CT", "CP")):
+            v = np.asarray(h[key])
+            line, = a.plot(np.append(b, b[0]), np.append(v, v[0]), label=label, **style)
+            _arrow(a, b, v, line.get_color())
+    for a, key in zip(ax, ("$C_T$", "$C_P$")):
+        a.set_xlabel(r"flapping angle $\beta$ (deg)")
+        a.set_ylabel(key)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    _save(fig, path)
+
+
+def plot_tip_comparison(runs: Mapping[str, Mapping], path: str | Path, title: str = "") -> None:
+    """Trailing-edge wingtip over the last cycle (paper Figs. 11, 14): deformational
+    out-of-plane displacement ``w / c`` (left) and twist, the rotation about the spanwise body
+    axis, in degrees (right), against t/T."""
+    fig = Figure(figsize=(10, 4))
+    ax = fig.subplots(1, 2)
+    for label, run in runs.items():
+        h = last_cycle(run["history"], run["steps_per_cycle"])
+        t = np.asarray(h["t_over_T"])
+        style = _STYLES.get(label, {})
+        ax[0].plot(t, np.asarray(h["tip_w_m"]) / run["chord"], label=label, **style)
+        ax[1].plot(t, np.degrees(np.asarray(h["tip_ry_rad"])), label=label, **style)
+    ax[0].set_ylabel("w / c")
+    ax[1].set_ylabel(r"twist $\theta_y$ (deg)")
+    for a in ax:
+        a.axhline(0.0, color="k", lw=0.5)
+        a.set_xlabel("t / T")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    _save(fig, path)

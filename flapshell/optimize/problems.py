@@ -1,0 +1,788 @@
+"""The paper's two thickness-optimization problems, scaled for MMA, and one optimization run.
+
+Stanford & Beran (2013), "Optimal thickness distributions of aeroelastic flapping shells",
+section 6:
+
+* Eq. (28), ``"max-thrust"``: maximize ``CT_ave`` s.t. ``mass <= mass0`` and the element-wise
+  bounds of Table 2 (``x_min`` = 0.3, 0.3, 0.15, 0.35 mm for cases 1-4, ``x_max`` = 2 mm);
+* Eq. (29), ``"min-power"``: minimize ``CP_ave`` s.t. ``mass <= mass0``, ``CT_ave >= CT0`` and
+  the bounds of Table 3 (0.15 mm to 2 mm).
+
+``mass0`` is the mass of the uniform design ``cfg.material.thickness`` (0.5 mm; both wings, in
+closed form from the element areas) and ``CT0``/``CP0`` are flapshell's own last-cycle
+averages of that uniform design (a forward run; not the paper's numbers).
+
+Scaling (what MMA sees)
+-----------------------
+* design variable ``x_j`` = thickness of element ``j`` in **mm** (so the bounds are the
+  tables' numbers and every span ``x_max - x_min`` is 1.65-1.85: MMA's move limit and
+  asymptote fractions act on O(1) numbers);
+* objective ``f0 = -CT_ave / CT0`` (Eq. 28) or ``f0 = CP_ave / CP0`` (Eq. 29): -1 or +1 at
+  the baseline;
+* constraints ``g_1 = mass / mass0 - 1 <= 0`` and (Eq. 29) ``g_2 = 1 - CT_ave / CT0 <= 0``:
+  fractions of the limit, so ``feas_tol = 1e-4`` means 0.01 % of ``mass0`` or ``CT0``;
+* gradients by the chain rule, ``d/dx_j = 1e-3 d/dt_j`` (``t_j`` in m).
+
+MMA's own scaling is therefore off (``MMASettings.scaling = "none"``); see
+:func:`paper_run_settings` for the settings used.
+
+Run folder of :func:`optimize_case`
+-----------------------------------
+``checkpoint/``
+    The driver's folder (:func:`flapshell.optimize.driver.run_mma`: ``settings.json``,
+    ``iterations/``, ``history.csv``), plus ``problem.json`` (problem, case, config, baseline
+    values; a resume with another problem is refused) and ``evaluations.jsonl`` (one line
+    per evaluation, failed ones included, with the physical values). It survives an
+    interruption, for ``resume``.
+``baseline/``, ``optimum/``
+    ``flapshell simulate`` results folders (:func:`flapshell.runs.run_flexible`) of the
+    uniform design and of the independent verification run of the saved optimum.
+``history.csv``, ``convergence.csv``, ``convergence.png``, ``thickness.csv``,
+``thickness_map.png``, ``summary.json``
+    The products, each written to a temporary file and moved into place; ``summary.json`` is
+    removed when a run starts and written last, so its presence means a finished run whose
+    other products belong to it.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, replace
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+from pathlib import Path
+import shutil
+import tempfile
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from flapshell.config import CASES, Config
+from .driver import EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
+from .mma import MMASettings
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "PROBLEMS", "Problem", "get_problem", "PaperRow", "PAPER_TABLE_2", "PAPER_TABLE_3",
+    "paper_row", "STRESS_LIMIT_PA", "ACTIVE_TOL", "VERIFY_TOL", "Baseline", "uniform_mass",
+    "element_mass_gradient", "run_baseline", "default_forward", "paper_run_settings",
+    "MMAEvaluate", "OptimizationOutcome", "optimize_case", "read_evaluations",
+]
+
+#: Matrix-cracking stress of carbon-fibre plain weave quoted in section 6 of the paper (Pa).
+STRESS_LIMIT_PA = 80e6
+#: A constraint is reported active when its scaled value ``|g_i|`` is at most this (0.5 % of
+#: ``mass0`` or ``CT0``). The paper's Table 2 masses sit 0.04-0.27 % below ``mass0`` and its
+#: Table 3 thrusts 0.02-0.05 % above ``CT0`` (case 3, reported inactive: 0.93 %).
+ACTIVE_TOL = 5e-3
+#: Relative agreement required between the optimizer's last evaluation and the independent
+#: verification run of the saved thickness file (same forward solver: round-off expected).
+VERIFY_TOL = 1e-6
+
+
+# ----------------------------------------------------------------------------------------
+# The problems and the paper's tables
+# ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One of the paper's optimization problems.
+
+    name : ``"max-thrust"`` (Eq. 28) or ``"min-power"`` (Eq. 29).
+    objective : ``"CT"`` or ``"CP"`` (last-cycle averages, paper Eq. 27).
+    maximize : True for Eq. (28).
+    constraints : ``("mass",)`` or ``("mass", "thrust")``, in the order of MMA's ``f_i``.
+    """
+
+    name: str
+    equation: str
+    objective: str
+    maximize: bool
+    constraints: tuple[str, ...]
+    description: str
+
+    def bounds_mm(self, case: int) -> tuple[float, float]:
+        """``(x_min, x_max)`` in mm for ``case`` (paper Table 2 or 3)."""
+        row = paper_row(self.name, case)
+        return row.xmin_mm, row.xmax_mm
+
+    @property
+    def functions(self) -> tuple[str, ...]:
+        """Functions whose gradients the evaluator must return (mass is closed form here)."""
+        return ("CT",) if self.name == "max-thrust" else ("CT", "CP")
+
+
+PROBLEMS = {
+    "max-thrust": Problem("max-thrust", "(28)", "CT", True, ("mass",),
+                          "maximize CT_ave s.t. mass <= mass0, x_min <= x <= x_max"),
+    "min-power": Problem("min-power", "(29)", "CP", False, ("mass", "thrust"),
+                         "minimize CP_ave s.t. mass <= mass0, CT_ave >= CT0, x_min <= x <= x_max"),
+}
+
+
+def get_problem(name: str | Problem) -> Problem:
+    """The :class:`Problem` called ``name``; a ValueError names the allowed values."""
+    if isinstance(name, Problem):
+        return name
+    if name not in PROBLEMS:
+        raise ValueError(f"problem = {name!r} is not one of {tuple(PROBLEMS)}")
+    return PROBLEMS[name]
+
+
+def _check_case(case) -> int:
+    if isinstance(case, bool) or not isinstance(case, (int, np.integer)) or int(case) not in CASES:
+        raise ValueError(f"case = {case!r} is not one of the boundary-condition cases {CASES}")
+    return int(case)
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of the paper's Table 2 or 3 (both wings; mass in g)."""
+
+    xmin_mm: float
+    xmax_mm: float
+    mass0_g: float
+    CT0: float
+    CP0: float
+    mass_g: float
+    CT: float
+    CP: float
+
+
+#: Table 2 of Stanford & Beran (2013): peak-thrust designs, Eq. (28).
+PAPER_TABLE_2 = {
+    1: PaperRow(0.3, 2.0, 7.0, 0.3894, 0.8813, 6.997, 0.4568, 1.0749),
+    2: PaperRow(0.3, 2.0, 7.0, 0.4008, 0.9060, 6.981, 0.5237, 1.2463),
+    3: PaperRow(0.15, 2.0, 7.0, 0.3782, 0.8519, 6.992, 0.3884, 0.8947),
+    4: PaperRow(0.35, 2.0, 7.0, 0.3860, 0.8701, 6.981, 0.4071, 0.9233),
+}
+#: Table 3 of Stanford & Beran (2013): minimum-power designs, Eq. (29).
+PAPER_TABLE_3 = {
+    1: PaperRow(0.15, 2.0, 7.0, 0.3894, 0.8813, 4.5611, 0.3896, 0.8531),
+    2: PaperRow(0.15, 2.0, 7.0, 0.4008, 0.9060, 3.6321, 0.4009, 0.8533),
+    3: PaperRow(0.15, 2.0, 7.0, 0.3782, 0.8519, 2.1077, 0.3817, 0.8396),
+    4: PaperRow(0.15, 2.0, 7.0, 0.3860, 0.8701, 3.4785, 0.3861, 0.8467),
+}
+
+
+def paper_row(problem: str | Problem, case: int) -> PaperRow:
+    """The paper's table row of ``problem`` (Table 2 or 3) and ``case``."""
+    p = get_problem(problem)
+    case = _check_case(case)
+    return (PAPER_TABLE_2 if p.name == "max-thrust" else PAPER_TABLE_3)[case]
+
+
+# ----------------------------------------------------------------------------------------
+# Mass (closed form) and the baseline
+# ----------------------------------------------------------------------------------------
+
+
+def element_mass_gradient(cfg: Config) -> np.ndarray:
+    """``d mass / d t_j`` (n_el,) in kg/m: ``2 rho A_j`` (both wings, areas of the mesh)."""
+    from flapshell.mesh import wing_mesh
+
+    return 2.0 * cfg.material.density * wing_mesh(cfg.wing).element_areas()
+
+
+def uniform_mass(cfg: Config) -> float:
+    """Mass (kg, both wings) of the uniform design ``cfg.material.thickness``: ``mass0``."""
+    return float(np.sum(element_mass_gradient(cfg)) * cfg.material.thickness)
+
+
+Forward = Callable[[Config, np.ndarray, Path], dict]
+
+
+def default_forward(cfg: Config, thickness: np.ndarray, out: Path) -> dict:
+    """Forward run of ``thickness`` (n_el,) m writing a results folder ``out``; its summary.
+
+    :func:`flapshell.runs.run_flexible` (the ``flapshell simulate`` folder: summary.json,
+    history.csv, fields.npz, figures).
+    """
+    from flapshell.runs import run_flexible
+
+    return run_flexible(cfg, out=out, thickness=thickness).summary
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """The uniform design of one case: ``mass0`` (kg, closed form), ``CT0``, ``CP0``, ``eta0``.
+
+    ``summary`` is the forward run's summary; ``folder`` its results folder.
+    """
+
+    case: int
+    thickness_m: float
+    mass_kg: float
+    CT: float
+    CP: float
+    eta: float
+    max_von_mises_Pa: float
+    folder: Path
+    summary: dict
+
+    def to_dict(self) -> dict:
+        return {"case": self.case, "thickness_m": self.thickness_m, "mass_kg": self.mass_kg,
+                "CT_ave": self.CT, "CP_ave": self.CP, "eta": self.eta,
+                "max_von_mises_Pa": self.max_von_mises_Pa, "folder": str(self.folder)}
+
+
+def _jsonable_config(cfg: Config) -> Any:
+    return json.loads(json.dumps(cfg.to_dict()))
+
+
+def run_baseline(cfg: Config, out: str | Path, forward: Forward | None = None,
+                 progress: Callable[[str], None] | None = None) -> Baseline:
+    """Forward run of the uniform design of ``cfg`` (case ``cfg.case``) into ``out``.
+
+    A results folder already at ``out`` whose summary holds the same config is reused (so a
+    resumed optimization sees bit-identical ``CT0``/``CP0``). Raises the solver's
+    ``NewtonConvergenceError``/``CouplingConvergenceError`` if the uniform design fails.
+    """
+    from flapshell.mesh import wing_mesh
+
+    out = Path(out)
+    forward = default_forward if forward is None else forward
+    summary = None
+    path = out / "summary.json"
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        if stored.get("config") == _jsonable_config(cfg):
+            summary = stored
+            logger.info("baseline of case %d reused from %s", cfg.case, out)
+    if summary is None:
+        if progress is not None:
+            progress(f"case {cfg.case}: baseline forward run (uniform "
+                     f"{cfg.material.thickness * 1e3:.3g} mm) -> {out}")
+        n = wing_mesh(cfg.wing).n_elements
+        summary = forward(cfg, np.full(n, cfg.material.thickness), out)
+        summary = json.loads(json.dumps(summary, default=_json_default))
+    base = Baseline(case=cfg.case, thickness_m=cfg.material.thickness, mass_kg=uniform_mass(cfg),
+                    CT=float(summary["CT_ave"]), CP=float(summary["CP_ave"]),
+                    eta=float(summary["eta"]), max_von_mises_Pa=float(summary["max_von_mises_Pa"]),
+                    folder=out, summary=summary)
+    for name in ("CT", "CP"):
+        v = getattr(base, name)
+        if not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"baseline {name}_ave = {v!r} of case {cfg.case} must be positive "
+                             "to scale the problem")
+    return base
+
+
+def _json_default(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
+    """Driver settings used for the paper problems (scaled as in the module docstring).
+
+    ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
+    next design close to converged ones), ``kkt_tol = 1e-4``, ``f_tol = 1e-5`` with ``x_tol =
+    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; the forward solves are converged to 1e-6, so tighter
+    tolerances would chase solver noise. ``mma_overrides`` replace any
+    :class:`~flapshell.optimize.mma.MMASettings` field.
+    """
+    mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
+                         "feas_tol": 1e-4, **mma_overrides})
+    return RunSettings(mma=mma, max_iter=max_iter)
+
+
+# ----------------------------------------------------------------------------------------
+# The evaluate(x) of run_mma
+# ----------------------------------------------------------------------------------------
+
+
+def _x_key(x: np.ndarray) -> str:
+    return hashlib.sha1(np.ascontiguousarray(x, dtype=np.float64).tobytes()).hexdigest()
+
+
+def _append_line(path: Path, record: dict) -> None:
+    with open(path, "a") as fh:
+        fh.write(json.dumps(record, default=_json_default) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def read_evaluations(path: str | Path) -> list[dict]:
+    """Records of ``evaluations.jsonl`` (a torn last line, from an interruption, is skipped)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+class MMAEvaluate:
+    """``evaluate(x_mm) -> (f0, df0dx, fval, dfdx)`` of one paper problem, for :func:`run_mma`.
+
+    Parameters
+    ----------
+    cfg : Config
+        Run configuration; ``cfg.case`` is the boundary-condition case.
+    problem : str or Problem
+    baseline : Baseline
+        ``mass0``, ``CT0``, ``CP0`` of the scaling (module docstring).
+    evaluate : callable, optional
+        ``evaluate(cfg, thickness_m, case=..., functions=...)`` returning an object with
+        ``values`` (dict with "CT", "CP", optionally "eta"), ``gradients`` (dict name ->
+        (n_el,) per m), ``summary`` (dict, optionally ``max_von_mises_Pa``), ``forward_time``
+        and ``adjoint_time`` (s). Default :func:`flapshell.sensitivity.evaluate` (imported on
+        the first call).
+    log_path : path-like, optional
+        ``evaluations.jsonl`` to append one record per evaluation to (failed ones included).
+    progress : callable, optional
+        Called with one line of text per evaluation.
+
+    Returns of ``__call__``: ``f0`` float, ``df0dx`` (n,), ``fval`` (m,), ``dfdx`` (m, n),
+    the scaled functions of the module docstring at ``x`` (mm), ``n = n_el``.
+
+    A ``NewtonConvergenceError``/``CouplingConvergenceError`` of the solver, or a non-finite
+    value or gradient, becomes :class:`~flapshell.optimize.driver.EvaluationFailed` (message
+    logged at WARNING and kept in the log file); the driver then steps back.
+    """
+
+    def __init__(self, cfg: Config, problem: str | Problem, baseline: Baseline, evaluate=None,
+                 log_path: str | Path | None = None,
+                 progress: Callable[[str], None] | None = None) -> None:
+        from flapshell.coupling import CouplingConvergenceError
+        from flapshell.structure.solvers import NewtonConvergenceError
+
+        self.cfg = cfg
+        self.problem = get_problem(problem)
+        self.baseline = baseline
+        self._evaluate = evaluate
+        self.log_path = None if log_path is None else Path(log_path)
+        self.progress = progress
+        self.dmass_dt = element_mass_gradient(cfg)  # (n,) kg/m
+        self.n = self.dmass_dt.size
+        self.n_calls = 0
+        self._failures = (NewtonConvergenceError, CouplingConvergenceError)
+
+    def thickness_m(self, x_mm: np.ndarray) -> np.ndarray:
+        """Element thicknesses (n,) m of the design (n,) mm."""
+        return np.asarray(x_mm, dtype=float) * 1e-3
+
+    def mass_kg(self, x_mm: np.ndarray) -> float:
+        """Mass (kg, both wings) of the design (n,) mm, closed form."""
+        return float(self.dmass_dt @ self.thickness_m(x_mm))
+
+    def _fail(self, x: np.ndarray, message: str) -> EvaluationFailed:
+        logger.warning("evaluation %d failed: %s", self.n_calls, message)
+        if self.log_path is not None:
+            _append_line(self.log_path, {"call": self.n_calls, "x_sha1": _x_key(x), "failed": True,
+                                         "message": message})
+        if self.progress is not None:
+            self.progress(f"  evaluation {self.n_calls} failed: {message}")
+        return EvaluationFailed(message)
+
+    def __call__(self, x_mm):
+        x = np.array(x_mm, dtype=float)
+        if x.shape != (self.n,):
+            raise ValueError(f"design has shape {x.shape}; the mesh has {self.n} elements")
+        self.n_calls += 1
+        evaluate = self._evaluate
+        if evaluate is None:
+            from flapshell.sensitivity import evaluate  # the adjoint (issue 6 dependency)
+        p, b = self.problem, self.baseline
+        t = self.thickness_m(x)
+        try:
+            ev = evaluate(self.cfg, t, case=self.cfg.case, functions=p.functions)
+        except self._failures as exc:
+            raise self._fail(x, f"{type(exc).__name__}: {exc}") from exc
+        ct, cp = float(ev.values["CT"]), float(ev.values["CP"])
+        eta = float(ev.values.get("eta", ct / cp if cp else math.nan))
+        grads = {}
+        for name in p.functions:
+            g = np.asarray(ev.gradients[name], dtype=float)
+            if g.shape != (self.n,):
+                raise ValueError(f"gradient of {name} has shape {g.shape}; expected ({self.n},)")
+            grads[name] = g * 1e-3  # per mm
+        bad = [k for k, v in (("CT", ct), ("CP", cp)) if not math.isfinite(v)]
+        bad += [f"d{k}/dx" for k, g in grads.items() if not np.all(np.isfinite(g))]
+        if bad:
+            raise self._fail(x, f"non-finite {', '.join(bad)} at this design")
+        mass = self.mass_kg(x)
+        dmass = self.dmass_dt * 1e-3  # kg/mm
+        ev_mass = ev.values.get("mass")
+        if ev_mass is not None and not math.isclose(float(ev_mass), mass, rel_tol=1e-9):
+            logger.warning("evaluator mass %.12g kg differs from the closed form %.12g kg",
+                           float(ev_mass), mass)
+        if p.name == "max-thrust":
+            f0, df0 = -ct / b.CT, -grads["CT"] / b.CT
+            fval = np.array([mass / b.mass_kg - 1.0])
+            dfdx = (dmass / b.mass_kg)[None, :]
+        else:
+            f0, df0 = cp / b.CP, grads["CP"] / b.CP
+            fval = np.array([mass / b.mass_kg - 1.0, 1.0 - ct / b.CT])
+            dfdx = np.stack([dmass / b.mass_kg, -grads["CT"] / b.CT])
+        summary = getattr(ev, "summary", None) or {}
+        vm = summary.get("max_von_mises_Pa", math.nan)
+        rec = {"call": self.n_calls, "x_sha1": _x_key(x), "failed": False, "CT_ave": ct,
+               "CP_ave": cp, "eta": eta, "mass_kg": mass, "max_von_mises_Pa": float(vm),
+               "forward_time_s": float(getattr(ev, "forward_time", math.nan)),
+               "adjoint_time_s": float(getattr(ev, "adjoint_time", math.nan))}
+        if self.log_path is not None:
+            _append_line(self.log_path, rec)
+        if self.progress is not None:
+            self.progress(f"  evaluation {self.n_calls}: CT_ave = {ct:.6g} ({ct / b.CT - 1:+.2%}), "
+                          f"CP_ave = {cp:.6g} ({cp / b.CP - 1:+.2%}), mass = {mass * 1e3:.5g} g")
+        return float(f0), df0, fval, dfdx
+
+
+# ----------------------------------------------------------------------------------------
+# One optimization: baseline, MMA, verification, products
+# ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OptimizationOutcome:
+    """What :func:`optimize_case` produced: the summary (as in summary.json), the driver's
+    result, the optimal thickness (n_el,) m and the run folder."""
+
+    summary: dict
+    result: MMAResult
+    thickness_m: np.ndarray
+    out_dir: Path
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _csv_bytes(header: list[str], rows: list[list]) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for r in rows:
+        w.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in r])
+    return buf.getvalue().encode()
+
+
+def thickness_csv_bytes(cfg: Config, thickness_m: np.ndarray) -> bytes:
+    """``thickness.csv``: element, x_centroid_m, y_centroid_m, thickness_m (exact round trip;
+    readable by :func:`flapshell.runs.read_thickness` and ``flapshell simulate --thickness``)."""
+    from flapshell.mesh import wing_mesh
+
+    c = wing_mesh(cfg.wing).element_centroids()
+    rows = [[k, float(c[k, 0]), float(c[k, 1]), float(t)] for k, t in enumerate(thickness_m)]
+    return _csv_bytes(["element", "x_centroid_m", "y_centroid_m", "thickness_m"], rows)
+
+
+def _problem_record(cfg: Config, problem: Problem, baseline: Baseline) -> dict:
+    return {"problem": problem.name, "case": cfg.case, "config": _jsonable_config(cfg),
+            "mass0_kg": baseline.mass_kg, "CT0": baseline.CT, "CP0": baseline.CP}
+
+
+def _check_resume(ckpt: Path, resume: bool) -> None:
+    has_iterations = (ckpt / "iterations").is_dir() and any((ckpt / "iterations").iterdir())
+    if has_iterations and not resume:
+        raise ValueError(f"out_dir {ckpt.parent} already holds an optimization "
+                         f"({ckpt / 'iterations'}); pass resume=True (--resume) or choose another "
+                         "out_dir")
+
+
+def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of) -> dict:
+    """Per-iteration values in physical units, from the checkpoints and the evaluation log."""
+    hist = read_history(ckpt)
+    evals = {r["x_sha1"]: r for r in read_evaluations(ckpt / "evaluations.jsonl")
+             if not r.get("failed")}
+    cols: dict[str, list] = {k: [] for k in (
+        "iteration", "objective_scaled", "CT_ave", "CP_ave", "eta", "mass_g", "mass_ratio",
+        "CT_ratio", "CP_ratio", "max_von_mises_MPa", "max_violation", "kkt", "rel_change",
+        "step", "move", "n_failed")}
+    for k, it in enumerate(hist["iteration"]):
+        rec = load_iteration(ckpt, int(it))
+        x, f0, fval = rec["x"], float(rec["f0"]), np.atleast_1d(rec["fval"])
+        e = evals.get(_x_key(x), {})
+        if problem.name == "max-thrust":
+            ct = e.get("CT_ave", -f0 * baseline.CT)
+            cp = e.get("CP_ave", math.nan)
+        else:
+            ct = e.get("CT_ave", (1.0 - float(fval[1])) * baseline.CT)
+            cp = e.get("CP_ave", f0 * baseline.CP)
+        mass = mass_of(x)
+        vals = {"iteration": int(it), "objective_scaled": f0, "CT_ave": float(ct),
+                "CP_ave": float(cp), "eta": float(e.get("eta", ct / cp if cp else math.nan)),
+                "mass_g": mass * 1e3, "mass_ratio": mass / baseline.mass_kg,
+                "CT_ratio": float(ct) / baseline.CT, "CP_ratio": float(cp) / baseline.CP,
+                "max_von_mises_MPa": float(e.get("max_von_mises_Pa", math.nan)) * 1e-6}
+        for key in ("max_violation", "kkt", "rel_change", "step", "move"):
+            vals[key] = float(hist[key][k])
+        vals["n_failed"] = int(hist["n_failed"][k])
+        for key, v in vals.items():
+            cols[key].append(v)
+    return cols
+
+
+def _rel(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(b), 1e-300)
+
+
+def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Path,
+                  max_iter: int = 50, resume: bool = False, evaluate=None,
+                  progress: Callable[[str], None] | None = None, *,
+                  forward: Forward | None = None, baseline: Baseline | None = None,
+                  settings: RunSettings | None = None) -> OptimizationOutcome:
+    """Solve the paper's Eq. (28) or (29) for one boundary-condition case with MMA.
+
+    Parameters
+    ----------
+    cfg : Config
+        Run configuration (mesh, time steps, material); its ``case`` is replaced by ``case``.
+    case : int
+        Boundary-condition case, 1-4 (paper section 5).
+    problem : {"max-thrust", "min-power"} or Problem
+    out_dir : path-like
+        Run folder (layout in the module docstring).
+    max_iter : int
+        Maximum MMA iterations (evaluations that succeeded), >= 1; may be raised on resume.
+    resume : bool
+        Continue the optimization in ``out_dir/checkpoint`` (bit-identical iterates).
+    evaluate : callable, optional
+        Function/gradient evaluator, signature of :func:`flapshell.sensitivity.evaluate`
+        (the default, imported when first needed); see :class:`MMAEvaluate`.
+    progress : callable, optional
+        Called with one line of text per stage and per evaluation.
+    forward : callable, optional
+        ``forward(cfg, thickness_m, out) -> summary`` writing a results folder; default
+        :func:`default_forward` (``run_flexible``). Used for the baseline and the verification.
+    baseline : Baseline, optional
+        A baseline of the same config and case (e.g. shared by both problems of a case);
+        default: :func:`run_baseline` into ``out_dir/baseline``.
+    settings : RunSettings, optional
+        Default :func:`paper_run_settings` with ``max_iter``.
+
+    Returns
+    -------
+    OptimizationOutcome
+
+    Raises
+    ------
+    ValueError
+        Bad ``case``, ``problem``, ``max_iter``, an existing run without ``resume``, or a resume
+        of another problem/config; all before any solve.
+    OptimizationFailed
+        The driver gave up (failed start design, too many consecutive failed evaluations).
+    NewtonConvergenceError, CouplingConvergenceError
+        The baseline or the verification forward run failed.
+    """
+    t_start = time.perf_counter()
+    case = _check_case(case)
+    p = get_problem(problem)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
+    cfg = replace(cfg, case=case)
+    if baseline is not None and (baseline.case != case or baseline.summary.get("config")
+                                 != _jsonable_config(cfg)):
+        raise ValueError("baseline belongs to another case or config than this optimization")
+    settings = paper_run_settings(int(max_iter)) if settings is None else replace(
+        settings, max_iter=int(max_iter))
+    out_dir = Path(out_dir)
+    ckpt = out_dir / "checkpoint"
+    _check_resume(ckpt, resume)
+    stored_problem = None
+    if resume and (ckpt / "problem.json").is_file():
+        stored_problem = json.loads((ckpt / "problem.json").read_text())
+        mine = {"problem": p.name, "case": case, "config": _jsonable_config(cfg)}
+        theirs = {k: stored_problem.get(k) for k in mine}
+        if theirs != mine:
+            diff = [k for k in mine if theirs[k] != mine[k]]
+            raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
+    from flapshell.mesh import clamped_nodes, wing_mesh
+
+    mesh = wing_mesh(cfg.wing)
+    n_clamped = clamped_nodes(mesh, case).size
+    if n_clamped < 2:
+        need = {2: "wing.n_chord >= 4", 4: "wing.n_span >= 4"}.get(case, "a finer mesh")
+        raise ValueError(f"case {case} clamps only {n_clamped} node on the wing.n_span x "
+                         f"wing.n_chord = {cfg.wing.n_span} x {cfg.wing.n_chord} mesh (a point "
+                         f"support, not the paper's clamped edge); needs {need}")
+    xmin, xmax = p.bounds_mm(case)
+    x0_mm = cfg.material.thickness * 1e3
+    if not xmin <= x0_mm <= xmax:
+        raise ValueError(f"material.thickness = {cfg.material.thickness!r} m lies outside the "
+                         f"bounds [{xmin}, {xmax}] mm of {p.name}, case {case}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").unlink(missing_ok=True)  # products of an older run are stale
+
+    def say(line: str) -> None:
+        logger.info(line)
+        if progress is not None:
+            progress(line)
+
+    # Baseline: mass0, CT0, CP0.
+    t0 = time.perf_counter()
+    if baseline is None:
+        baseline = run_baseline(cfg, out_dir / "baseline", forward=forward, progress=progress)
+    t_baseline = time.perf_counter() - t0
+    rec = _problem_record(cfg, p, baseline)
+    if stored_problem is not None and stored_problem != json.loads(json.dumps(rec)):
+        raise ValueError(f"resume: the baseline (mass0, CT0, CP0) differs from the one stored in "
+                         f"{ckpt / 'problem.json'}")
+    ckpt.mkdir(parents=True, exist_ok=True)
+    _atomic_write(ckpt / "problem.json", json.dumps(rec, indent=1).encode())
+    say(f"case {case}, {p.name} (Eq. {p.equation}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
+        f"CT0 = {baseline.CT:.6g}, CP0 = {baseline.CP:.6g}; bounds [{xmin}, {xmax}] mm, "
+        f"{mesh.n_elements} design variables")
+
+    # MMA.
+    t0 = time.perf_counter()
+    fun = MMAEvaluate(cfg, p, baseline, evaluate=evaluate, log_path=ckpt / "evaluations.jsonl",
+                      progress=progress)
+    result = run_mma(fun, np.full(mesh.n_elements, x0_mm), xmin, xmax, settings, ckpt,
+                     resume=resume)
+    t_opt = time.perf_counter() - t0
+    say(f"case {case}, {p.name}: {result.iterations} iterations, "
+        f"{'converged' if result.converged else 'not converged'} ({result.reason}), "
+        f"kkt = {result.kkt:.3e}")
+
+    # Products that do not need the verification run.
+    t_opt_m = result.x * 1e-3
+    _atomic_write(out_dir / "thickness.csv", thickness_csv_bytes(cfg, t_opt_m))
+    shutil.copyfile(ckpt / "history.csv", out_dir / ".history.csv.tmp")
+    os.replace(out_dir / ".history.csv.tmp", out_dir / "history.csv")
+    conv = _convergence_table(ckpt, p, baseline, fun.mass_kg)
+    names = list(conv)
+    _atomic_write(out_dir / "convergence.csv",
+                  _csv_bytes(names, [list(r) for r in zip(*(conv[k] for k in names))]))
+
+    # Independent verification: a forward run of the thickness file as written.
+    from flapshell.runs import read_thickness
+
+    t0 = time.perf_counter()
+    t_file = read_thickness(out_dir / "thickness.csv", mesh.n_elements)
+    if not np.array_equal(t_file, t_opt_m):
+        raise RuntimeError("thickness.csv does not read back the optimal design exactly")
+    say(f"case {case}, {p.name}: verification forward run of thickness.csv -> {out_dir / 'optimum'}")
+    fwd = default_forward if forward is None else forward
+    ver = json.loads(json.dumps(fwd(cfg, t_file, out_dir / "optimum"), default=_json_default))
+    t_ver = time.perf_counter() - t0
+
+    summary = _summary(cfg, p, baseline, result, ckpt, fun, t_file, ver, settings, mesh)
+    from . import figures
+
+    figures.plot_convergence(conv, p.name, baseline.CT, baseline.CP, out_dir / ".convergence.png",
+                             title=f"Case {case}, {p.name} (Eq. {p.equation})")
+    os.replace(out_dir / ".convergence.png", out_dir / "convergence.png")
+    figures.plot_thickness_maps(mesh, {p.name: t_file}, out_dir / ".thickness_map.png",
+                                bounds_mm=(xmin, xmax), clamped=clamped_nodes(mesh, case),
+                                title=f"Case {case}: {p.name} thickness (mm)")
+    os.replace(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
+    summary["timing"] = {
+        "wall_time_s": time.perf_counter() - t_start, "baseline_s": t_baseline,
+        "optimization_s": t_opt, "verification_s": t_ver,
+        "evaluations_s_all_sessions": float(sum(
+            r.get("forward_time_s", 0.0) + r.get("adjoint_time_s", 0.0)
+            for r in read_evaluations(ckpt / "evaluations.jsonl") if not r.get("failed"))),
+        "note": "wall_time_s is this call's (a resumed run counts from the restart)"}
+
+    _atomic_write(out_dir / "summary.json",
+                  (json.dumps(summary, indent=2, default=_json_default) + "\n").encode())
+    say(f"case {case}, {p.name}: results written to {out_dir}")
+    return OptimizationOutcome(summary=summary, result=result, thickness_m=t_file, out_dir=out_dir)
+
+
+def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
+             fun: MMAEvaluate, t_m: np.ndarray, ver: dict, settings: RunSettings, mesh) -> dict:
+    last = load_iteration(ckpt, result.iterations - 1)
+    prev = load_iteration(ckpt, result.iterations - 2) if result.iterations >= 2 else None
+    lam = np.atleast_1d(prev["state_lam"]) if prev is not None else np.full(len(p.constraints),
+                                                                            math.nan)
+    evals = read_evaluations(ckpt / "evaluations.jsonl")
+    last_eval = next((r for r in reversed(evals)
+                      if not r.get("failed") and r["x_sha1"] == _x_key(result.x)), None)
+    fval = np.atleast_1d(result.fval)
+    mass = fun.mass_kg(result.x)
+    if p.name == "max-thrust":
+        ct_opt = -result.f0 * baseline.CT
+        cp_opt = last_eval["CP_ave"] if last_eval else math.nan
+    else:
+        ct_opt = (1.0 - float(fval[1])) * baseline.CT
+        cp_opt = result.f0 * baseline.CP
+    eta_opt = last_eval["eta"] if last_eval else ct_opt / cp_opt
+    optimizer = {"mass_kg": mass, "CT_ave": float(ct_opt), "CP_ave": float(cp_opt),
+                 "eta": float(eta_opt),
+                 "max_von_mises_Pa": last_eval["max_von_mises_Pa"] if last_eval else math.nan}
+    constraints = []
+    for i, name in enumerate(p.constraints):
+        g = float(fval[i])
+        if name == "mass":
+            c = {"name": "mass", "expression": "mass / mass0 - 1 <= 0", "value_g": mass * 1e3,
+                 "limit_g": baseline.mass_kg * 1e3}
+        else:
+            c = {"name": "thrust", "expression": "1 - CT_ave / CT0 <= 0", "value": float(ct_opt),
+                 "limit": baseline.CT}
+        c.update({"scaled_value": g, "multiplier": float(lam[i]) if i < lam.size else math.nan,
+                  "active": abs(g) <= ACTIVE_TOL, "satisfied": g <= settings.mma.feas_tol})
+        constraints.append(c)
+    verified = {k: float(ver[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg", "max_von_mises_Pa")}
+    rel = {k: _rel(verified[k], optimizer[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg")}
+    xmin, xmax = p.bounds_mm(cfg.case)
+    t_mm = t_m * 1e3
+    tol_b = 1e-3 * (xmax - xmin)
+    base = {"mass_kg": baseline.mass_kg, "CT_ave": baseline.CT, "CP_ave": baseline.CP,
+            "eta": baseline.eta, "max_von_mises_Pa": baseline.max_von_mises_Pa}
+    opt = {**{k: verified[k] for k in ("CT_ave", "CP_ave", "eta", "max_von_mises_Pa")},
+           "mass_kg": mass, "thickness_min_mm": float(t_mm.min()),
+           "thickness_max_mm": float(t_mm.max()),
+           "fraction_at_lower_bound": float(np.mean(t_mm <= xmin + tol_b)),
+           "fraction_at_upper_bound": float(np.mean(t_mm >= xmax - tol_b)),
+           "x_sha1": _x_key(result.x)}
+    return {
+        "problem": p.name, "equation": p.equation, "description": p.description,
+        "case": cfg.case, "n_design_variables": mesh.n_elements, "bounds_mm": [xmin, xmax],
+        "units": "mass in kg (both wings); CT_ave, CP_ave, eta last-cycle averages (paper Eq. 27, "
+                 "from the verification run); stress in Pa",
+        "scaling": "x = thickness in mm; f0 = -CT/CT0 (max-thrust) or CP/CP0 (min-power); "
+                   "g_mass = mass/mass0 - 1; g_thrust = 1 - CT/CT0",
+        "baseline": base,
+        "optimum": opt,
+        "relative_change": {k: opt[k] / base[k] - 1.0 for k in ("mass_kg", "CT_ave", "CP_ave", "eta")},
+        "constraints": constraints,
+        "active_constraints": [c["name"] for c in constraints if c["active"]],
+        "active_tolerance": ACTIVE_TOL,
+        "feasible": bool(float(last["max_violation"]) <= settings.mma.feas_tol),
+        "kkt_residual": result.kkt, "kkt_tol": settings.mma.kkt_tol,
+        "iterations": result.iterations, "converged": result.converged,
+        "stop_reason": result.reason,
+        "n_failed_evaluations": int(read_history(ckpt)["n_failed"].sum()),
+        "stress": {"max_von_mises_Pa": verified["max_von_mises_Pa"],
+                   "baseline_max_von_mises_Pa": baseline.max_von_mises_Pa,
+                   "limit_Pa": STRESS_LIMIT_PA,
+                   "below_limit": bool(verified["max_von_mises_Pa"] < STRESS_LIMIT_PA),
+                   "note": "matrix cracking of carbon-fibre plain weave (paper section 6); "
+                           "not a constraint of Eqs. (28)/(29), monitored only"},
+        "verification": {"values": verified, "optimizer_last_evaluation": optimizer,
+                         "relative_difference": rel, "tolerance": VERIFY_TOL,
+                         "agrees": bool(all(v <= VERIFY_TOL for v in rel.values())),
+                         "thickness_file": "thickness.csv", "folder": "optimum"},
+        "settings": settings.to_dict(),
+        "config": _jsonable_config(cfg),
+    }

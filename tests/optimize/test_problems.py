@@ -1,0 +1,249 @@
+"""The paper's problems (flapshell.optimize.problems) on a fake analytic physics with known optima.
+
+The fake (``fake_physics.py``) has a concave separable thrust and a linear power, so Eq. (28)
+has the mass constraint active and Eq. (29) the thrust constraint active and the mass
+constraint inactive, as the paper reports (Stanford & Beran 2013, section 6); its optima are
+found by bisection on the Lagrange conditions. No test here needs the real adjoint.
+"""
+
+import json
+import logging
+
+import numpy as np
+import pytest
+
+from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, min_power_optimum
+from flapshell.config import Config, with_overrides
+from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed, load_iteration
+from flapshell.optimize.problems import (
+    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, MMAEvaluate, get_problem, optimize_case,
+    paper_run_settings, read_evaluations, run_baseline, uniform_mass,
+)
+from flapshell.runs import read_thickness
+
+CFG = with_overrides(Config(), wing={"n_span": 8, "n_chord": 4},
+                     time={"steps_per_cycle": 20, "n_cycles": 2})
+N_EL = 64
+
+
+def _baseline(tmp_path, fp, case=1):
+    return run_baseline(with_overrides(CFG, case=case), tmp_path / "baseline", forward=fp.forward)
+
+
+def test_problem_data_are_the_papers_tables():
+    thrust, power = get_problem("max-thrust"), get_problem("min-power")
+    assert [thrust.bounds_mm(c) for c in (1, 2, 3, 4)] == [(0.3, 2.0), (0.3, 2.0), (0.15, 2.0),
+                                                          (0.35, 2.0)]
+    assert all(power.bounds_mm(c) == (0.15, 2.0) for c in (1, 2, 3, 4))
+    assert thrust.constraints == ("mass",) and power.constraints == ("mass", "thrust")
+    assert PAPER_TABLE_2[2].CT == 0.5237 and PAPER_TABLE_3[3].mass_g == 2.1077
+    with pytest.raises(ValueError, match="problem = 'max-lift' is not one of"):
+        get_problem("max-lift")
+    with pytest.raises(ValueError, match="case = 5"):
+        thrust.bounds_mm(5)
+
+
+def test_uniform_mass_is_7_g_for_the_paper_wing():
+    """Table 1: 0.05 m x 0.1 m, 0.5 mm, 1400 kg/m^3, two wings: 7 g (Tables 2 and 3)."""
+    assert uniform_mass(Config()) == pytest.approx(7e-3, rel=1e-14)
+    assert uniform_mass(CFG) == pytest.approx(7e-3, rel=1e-14)
+
+
+@pytest.mark.parametrize("name", ["max-thrust", "min-power"])
+def test_scaled_functions_and_their_gradients(tmp_path, name):
+    """Baseline values -1/+1 and 0; gradients (per mm) equal central differences of f(x)."""
+    fp = FakePhysics()
+    base = _baseline(tmp_path, fp)
+    fun = MMAEvaluate(CFG, name, base, evaluate=fp.evaluate)
+    x0 = np.full(N_EL, 0.5)
+    f0, g0, fv, J = fun(x0)
+    assert f0 == pytest.approx(-1.0 if name == "max-thrust" else 1.0, abs=1e-14)
+    np.testing.assert_allclose(fv, 0.0, atol=1e-14)
+    assert fp.requested[-1] == (("CT",) if name == "max-thrust" else ("CT", "CP"))
+    rng = np.random.default_rng(6)
+    x = rng.uniform(0.3, 1.5, N_EL)
+    f0, g0, fv, J = fun(x)
+    assert g0.shape == (N_EL,) and J.shape == (len(fv), N_EL)
+    h = 1e-5
+    for j in rng.choice(N_EL, 5, replace=False):
+        e = np.zeros(N_EL)
+        e[j] = h
+        fp_, _, fvp, _ = fun(x + e)
+        fm_, _, fvm, _ = fun(x - e)
+        assert g0[j] == pytest.approx((fp_ - fm_) / (2 * h), rel=1e-6, abs=1e-12)
+        np.testing.assert_allclose(J[:, j], (fvp - fvm) / (2 * h), rtol=1e-6, atol=1e-12)
+    ct, cp, _, _ = ct_cp(CFG, x)
+    assert fun.mass_kg(x) == pytest.approx(7e-3 * np.mean(x) / 0.5, rel=1e-12)
+    if name == "min-power":
+        assert f0 == pytest.approx(cp / base.CP) and fv[1] == pytest.approx(1 - ct / base.CT)
+
+
+def test_solver_failures_become_evaluation_failed(tmp_path, caplog):
+    from flapshell.coupling import CouplingConvergenceError
+
+    fp = FakePhysics(fail_calls={1}, nan_calls={2})
+    base = _baseline(tmp_path, fp)
+    log = tmp_path / "evaluations.jsonl"
+    fun = MMAEvaluate(CFG, "max-thrust", base, evaluate=fp.evaluate, log_path=log)
+    x = np.full(N_EL, 0.5)
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.problems"):
+        with pytest.raises(EvaluationFailed, match="NewtonConvergenceError: Newton did not converge"):
+            fun(x)
+        with pytest.raises(EvaluationFailed, match="non-finite CT"):
+            fun(x)
+    assert "Newton did not converge at time step 17" in caplog.text
+
+    def coupling_fails(cfg, t, **kw):
+        raise CouplingConvergenceError(3, [0.1, 0.2], 1e-6)
+
+    with pytest.raises(EvaluationFailed, match="sub-iterations did not converge at step 3"):
+        MMAEvaluate(CFG, "min-power", base, evaluate=coupling_fails, log_path=log)(x)
+    recs = read_evaluations(log)
+    assert [r["failed"] for r in recs] == [True, True, True]
+    fun(x)  # the third call succeeds
+    assert read_evaluations(log)[-1]["failed"] is False
+    with pytest.raises(ValueError, match="64 elements"):
+        fun(np.full(10, 0.5))
+
+
+def _read(path):
+    return (path).read_bytes()
+
+
+def test_max_thrust_reaches_the_known_optimum(tmp_path):
+    fp = FakePhysics()
+    out = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40,
+                        evaluate=fp.evaluate, forward=fp.forward)
+    s = out.summary
+    x_ref = max_thrust_optimum(CFG, 0.3, 2.0)
+    ct_ref = ct_cp(CFG, x_ref)[0]
+    assert s["converged"] and s["iterations"] <= 40
+    assert s["kkt_residual"] <= s["kkt_tol"] or "objective change" in s["stop_reason"]
+    assert s["optimum"]["CT_ave"] == pytest.approx(ct_ref, rel=1e-5)
+    np.testing.assert_allclose(out.thickness_m * 1e3, x_ref, atol=0.01)
+    assert np.all(out.thickness_m >= 0.3e-3) and np.all(out.thickness_m <= 2e-3)
+    (mass,) = s["constraints"]
+    assert mass["satisfied"] and mass["active"] and mass["multiplier"] > 0
+    assert abs(mass["scaled_value"]) <= 1e-4
+    assert s["active_constraints"] == ["mass"] and s["active_tolerance"] == ACTIVE_TOL
+    assert s["relative_change"]["CT_ave"] > 0.05
+    assert s["verification"]["agrees"] and fp.forward_calls == 2  # baseline + verification
+    assert s["stress"]["limit_Pa"] == 80e6 and s["stress"]["below_limit"]
+    d = tmp_path / "run"
+    for name in ("history.csv", "convergence.csv", "convergence.png", "thickness.csv",
+                 "thickness_map.png", "summary.json"):
+        assert (d / name).is_file(), name
+    assert json.loads((d / "summary.json").read_text())["case"] == 1
+    np.testing.assert_array_equal(read_thickness(d / "thickness.csv", N_EL), out.thickness_m)
+    header = (d / "thickness.csv").read_text().splitlines()[0]
+    assert header == "element,x_centroid_m,y_centroid_m,thickness_m"
+    conv = (d / "convergence.csv").read_text().splitlines()
+    assert conv[0].startswith("iteration,objective_scaled,CT_ave,CP_ave,eta,mass_g")
+    assert len(conv) == s["iterations"] + 1
+    assert not list(d.rglob("*.tmp")) and not list(d.glob(".*"))
+
+
+def test_min_power_has_the_thrust_constraint_active_and_the_mass_inactive(tmp_path):
+    fp = FakePhysics()
+    out = optimize_case(CFG, 2, "min-power", tmp_path / "run", max_iter=40,
+                        evaluate=fp.evaluate, forward=fp.forward)
+    s = out.summary
+    x_ref = min_power_optimum(CFG, 0.15, 2.0)
+    cp_ref = ct_cp(CFG, x_ref)[1]
+    assert s["converged"] and s["kkt_residual"] <= s["kkt_tol"]
+    assert s["optimum"]["CP_ave"] == pytest.approx(cp_ref, rel=1e-5)
+    np.testing.assert_allclose(out.thickness_m * 1e3, x_ref, atol=0.02)
+    mass, thrust = s["constraints"]
+    assert mass["satisfied"] and not mass["active"] and mass["scaled_value"] < -0.1
+    assert thrust["satisfied"] and thrust["active"] and thrust["multiplier"] > 0
+    assert s["optimum"]["CT_ave"] >= s["baseline"]["CT_ave"] * (1 - 1e-4)
+    assert s["active_constraints"] == ["thrust"]
+    assert s["relative_change"]["CP_ave"] < 0 and s["relative_change"]["eta"] > 0
+    assert s["optimum"]["fraction_at_lower_bound"] > 0.5
+
+
+def test_resume_through_optimize_case_is_bit_for_bit(tmp_path):
+    settings = paper_run_settings(kkt_tol=0.0, f_tol=0.0)
+    ref_fp = FakePhysics()
+    ref = optimize_case(CFG, 1, "min-power", tmp_path / "ref", max_iter=10,
+                        evaluate=ref_fp.evaluate, forward=ref_fp.forward, settings=settings)
+    assert ref.summary["iterations"] == 10
+    fp = FakePhysics(interrupt_call=5)
+    with pytest.raises(Interrupted):
+        optimize_case(CFG, 1, "min-power", tmp_path / "run", max_iter=10, evaluate=fp.evaluate,
+                      forward=fp.forward, settings=settings)
+    assert not (tmp_path / "run" / "summary.json").exists()
+    with pytest.raises(ValueError, match="pass resume=True"):
+        optimize_case(CFG, 1, "min-power", tmp_path / "run", max_iter=10,
+                      evaluate=fp.evaluate, forward=fp.forward, settings=settings)
+    fp2 = FakePhysics()
+    res = optimize_case(CFG, 1, "min-power", tmp_path / "run", max_iter=10, resume=True,
+                        evaluate=fp2.evaluate, forward=fp2.forward, settings=settings)
+    assert fp2.calls == 6 and fp2.forward_calls == 1  # baseline reused; verification run
+    for k in range(10):
+        a = load_iteration(tmp_path / "ref" / "checkpoint", k)
+        b = load_iteration(tmp_path / "run" / "checkpoint", k)
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"iteration {k}: {key}")
+    for name in ("history.csv", "convergence.csv", "thickness.csv"):
+        assert _read(tmp_path / "ref" / name) == _read(tmp_path / "run" / name), name
+    strip = lambda s: {k: v for k, v in s.items() if k != "timing"}  # noqa: E731
+    assert strip(ref.summary) == strip(res.summary)
+
+
+def test_resume_of_another_problem_is_refused_before_any_work(tmp_path):
+    fp = FakePhysics()
+    optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
+                  forward=fp.forward)
+    calls = (fp.calls, fp.forward_calls)
+    with pytest.raises(ValueError, match="problem differ"):
+        optimize_case(CFG, 1, "min-power", tmp_path / "run", max_iter=2, resume=True,
+                      evaluate=fp.evaluate, forward=fp.forward)
+    with pytest.raises(ValueError, match="config differ"):
+        optimize_case(with_overrides(CFG, time={"n_cycles": 3}), 1, "max-thrust",
+                      tmp_path / "run", max_iter=2, resume=True, evaluate=fp.evaluate,
+                      forward=fp.forward)
+    assert (fp.calls, fp.forward_calls) == calls
+
+
+def test_failed_evaluation_steps_back_and_is_reported(tmp_path, caplog):
+    fp = FakePhysics(fail_calls={4})
+    with caplog.at_level(logging.WARNING):
+        out = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40,
+                            evaluate=fp.evaluate, forward=fp.forward)
+    s = out.summary
+    assert s["converged"] and s["n_failed_evaluations"] == 1
+    assert "evaluation failed (NewtonConvergenceError" in caplog.text
+    assert "stepping back" in caplog.text
+    conv = np.genfromtxt(tmp_path / "run" / "convergence.csv", delimiter=",", names=True)
+    assert conv["n_failed"].tolist().count(1) == 1 and conv["n_failed"][3] == 1
+    recs = read_evaluations(tmp_path / "run" / "checkpoint" / "evaluations.jsonl")
+    failed = [r for r in recs if r["failed"]]
+    assert len(failed) == 1 and "Newton did not converge" in failed[0]["message"]
+    assert s["optimum"]["CT_ave"] == pytest.approx(
+        ct_cp(CFG, max_thrust_optimum(CFG, 0.3, 2.0))[0], rel=1e-5)
+
+
+def test_failure_of_the_start_design_is_an_optimization_failure(tmp_path):
+    fp = FakePhysics(fail_calls={1})
+    with pytest.raises(OptimizationFailed, match="start design failed"):
+        optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=5, evaluate=fp.evaluate,
+                      forward=fp.forward)
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"case": 5}, "case = 5"),
+    ({"problem": "max-lift"}, "problem = 'max-lift'"),
+    ({"max_iter": 0}, "max_iter = 0"),
+    ({"cfg": with_overrides(CFG, wing={"n_span": 2}), "case": 4}, "needs wing.n_span >= 4"),
+    ({"cfg": with_overrides(CFG, material={"thickness": 3e-3})}, "material.thickness"),
+])
+def test_bad_input_is_an_error_before_any_work(tmp_path, kwargs, needle):
+    fp = FakePhysics()
+    args = {"cfg": CFG, "case": 1, "problem": "max-thrust", "max_iter": 3, **kwargs}
+    with pytest.raises(ValueError, match=needle):
+        optimize_case(args["cfg"], args["case"], args["problem"], tmp_path / "run",
+                      max_iter=args["max_iter"], evaluate=fp.evaluate, forward=fp.forward)
+    assert fp.calls == 0 and fp.forward_calls == 0
