@@ -31,7 +31,7 @@ _STYLES = {"baseline": dict(color="0.2", ls="-"), "max-thrust": dict(color="tab:
 
 def _save(fig: Figure, path: str | Path) -> None:
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=120, bbox_inches="tight", format="png")
+    fig.savefig(path, dpi=100, bbox_inches="tight", format="png")
 
 
 def load_run(folder: str | Path) -> dict:

@@ -72,7 +72,8 @@ __all__ = [
     "PROBLEMS", "Problem", "get_problem", "PaperRow", "PAPER_TABLE_2", "PAPER_TABLE_3",
     "paper_row", "STRESS_LIMIT_PA", "ACTIVE_TOL", "VERIFY_TOL", "Baseline", "uniform_mass",
     "element_mass_gradient", "run_baseline", "default_forward", "paper_run_settings",
-    "MMAEvaluate", "OptimizationOutcome", "optimize_case", "read_evaluations",
+    "MMAEvaluate", "OptimizationOutcome", "optimize_case", "read_evaluations", "design_features",
+    "thickness_csv_bytes",
 ]
 
 #: Matrix-cracking stress of carbon-fibre plain weave quoted in section 6 of the paper (Pa).
@@ -541,6 +542,24 @@ def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of
     return cols
 
 
+def design_features(thickness_m: np.ndarray, cfg: Config) -> dict:
+    """Where the material sits: area-weighted mean thickness (mm) of the inner and outer
+    quarter of the span (``root_mm``, ``tip_mm``) and of the chord (``leading_edge_mm``,
+    ``trailing_edge_mm``); thickness_m (n_el,) m."""
+    from flapshell.mesh import wing_mesh
+
+    mesh = wing_mesh(cfg.wing)
+    c, a = mesh.element_centroids(), mesh.element_areas()
+    t = np.asarray(thickness_m, dtype=float) * 1e3
+    s, q = c[:, 1] / cfg.wing.length, c[:, 0] / cfg.wing.chord
+
+    def mean(sel):
+        return float(np.sum(a[sel] * t[sel]) / np.sum(a[sel])) if sel.any() else math.nan
+
+    return {"root_mm": mean(s <= 0.25), "tip_mm": mean(s >= 0.75),
+            "leading_edge_mm": mean(q <= 0.25), "trailing_edge_mm": mean(q >= 0.75)}
+
+
 def _rel(a: float, b: float) -> float:
     return abs(a - b) / max(abs(b), 1e-300)
 
@@ -754,7 +773,7 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
            "thickness_max_mm": float(t_mm.max()),
            "fraction_at_lower_bound": float(np.mean(t_mm <= xmin + tol_b)),
            "fraction_at_upper_bound": float(np.mean(t_mm >= xmax - tol_b)),
-           "x_sha1": _x_key(result.x)}
+           "distribution": design_features(t_m, cfg), "x_sha1": _x_key(result.x)}
     return {
         "problem": p.name, "equation": p.equation, "description": p.description,
         "case": cfg.case, "n_design_variables": mesh.n_elements, "bounds_mm": [xmin, xmax],

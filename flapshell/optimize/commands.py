@@ -1,0 +1,139 @@
+"""CLI subcommands ``flapshell optimize`` and ``flapshell reproduce``.
+
+``flapshell.cli`` registers them with ``add_parsers(sub)``. Exit status: 0 on success, 2 on
+bad input (one line naming the parameter, before any work), 3 on a failed solve (the
+baseline or verification forward run diverged, or the optimizer gave up after repeated
+failed evaluations), 1 for ``reproduce`` when some optimizations failed and the others
+finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from flapshell.config import CASES, ConfigError
+
+PROBLEM_NAMES = ("max-thrust", "min-power")
+
+
+def _failed_solve_types() -> tuple[type, ...]:
+    from flapshell.coupling import CouplingConvergenceError
+    from flapshell.structure.solvers import NewtonConvergenceError
+
+    from .driver import OptimizationFailed
+
+    return (NewtonConvergenceError, CouplingConvergenceError, OptimizationFailed)
+
+
+def _reporter(args: argparse.Namespace):
+    return None if args.quiet else (lambda line: print(line, flush=True))
+
+
+def cmd_optimize(args: argparse.Namespace) -> int:
+    """``flapshell optimize``: one of the paper's problems for one case."""
+    from flapshell.cli import build_config
+
+    from .problems import optimize_case
+
+    out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}"
+    try:
+        cfg = build_config(args)
+        res = optimize_case(cfg, args.case, args.problem, out, max_iter=args.max_iter,
+                            resume=args.resume, evaluate=args.evaluate_fn,
+                            progress=_reporter(args), forward=args.forward_fn)
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except _failed_solve_types() as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 3
+    s = res.summary
+    b, o, r = s["baseline"], s["optimum"], s["relative_change"]
+    print(f"case {s['case']}, {s['problem']} (Eq. {s['equation']}): {s['iterations']} iterations, "
+          f"{'converged' if s['converged'] else 'NOT converged'} ({s['stop_reason']})")
+    print(f"{'':>18} {'baseline':>12} {'optimum':>12} {'change':>9}")
+    for key, label, scale in (("mass_kg", "mass (g)", 1e3), ("CT_ave", "CT_ave", 1.0),
+                              ("CP_ave", "CP_ave", 1.0), ("eta", "eta", 1.0)):
+        print(f"{label:>18} {b[key] * scale:12.6g} {o[key] * scale:12.6g} {100 * r[key]:+8.2f}%")
+    print(f"{'active':>18} {', '.join(s['active_constraints']) or 'none'} "
+          f"(within {100 * s['active_tolerance']:g} % of the limit); KKT {s['kkt_residual']:.2e}")
+    print(f"{'peak von Mises':>18} {o['max_von_mises_Pa'] / 1e6:.1f} MPa "
+          f"(limit {s['stress']['limit_Pa'] / 1e6:.0f} MPa)")
+    print(f"{'verification':>18} {'agrees' if s['verification']['agrees'] else 'DIFFERS'} "
+          f"(largest relative difference "
+          f"{max(s['verification']['relative_difference'].values()):.1e})")
+    print(f"results written to {out}")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``flapshell reproduce``: the eight optimizations, figures and tables.md."""
+    from flapshell.config import Config
+
+    from .reproduce import reproduce
+
+    try:
+        cfg = Config.from_toml(args.config) if args.config else None
+        s = reproduce(Path(args.out), quick=args.quick, max_iter=args.max_iter,
+                      evaluate=args.evaluate_fn, forward=args.forward_fn, cfg=cfg,
+                      resume=args.resume, progress=_reporter(args),
+                      cases=tuple(args.case) if args.case else CASES)
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except _failed_solve_types() as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 3
+    failed = [k for k, v in s["runs"].items() if "failed" in v]
+    for ch in s["checks"]:
+        verdict = {None: "n/a", True: "agrees", False: "DIFFERS"}[ch["agrees"]]
+        print(f"[{verdict:>7}] {ch['claim']}")
+    print(f"{len(s['runs']) - len(failed)} of {len(s['runs'])} optimizations finished in "
+          f"{s['wall_time_s']:.0f} s; tables written to {Path(args.out) / 'tables.md'}")
+    if failed:
+        print(f"error: failed: {', '.join(failed)} (messages in {Path(args.out) / 'summary.json'})",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def add_parsers(subparsers, evaluate=None, forward=None) -> None:
+    """Register ``optimize`` and ``reproduce`` on an argparse ``subparsers`` object.
+
+    ``evaluate``/``forward`` replace the adjoint evaluator and the forward runner (tests);
+    the defaults are :func:`flapshell.sensitivity.evaluate` and ``run_flexible``.
+    """
+    from flapshell.cli import _positive_int
+
+    o = subparsers.add_parser(
+        "optimize", help="optimize the thickness distribution (paper Eq. 28 or 29) with MMA")
+    o.add_argument("--case", type=int, choices=CASES, required=True,
+                   help="clamped-boundary case (paper section 5)")
+    o.add_argument("--problem", choices=PROBLEM_NAMES, required=True,
+                   help="max-thrust: Eq. (28), Table 2; min-power: Eq. (29), Table 3")
+    o.add_argument("--max-iter", type=_positive_int("--max-iter"), default=50,
+                   help="maximum MMA iterations (default 50)")
+    o.add_argument("--resume", action="store_true",
+                   help="continue the optimization checkpointed in --out")
+    o.add_argument("--out", help="run folder (default results/optimize/case<N>-<problem>)")
+    o.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
+    o.add_argument("--quiet", action="store_true", help="no progress output")
+    o.set_defaults(func=cmd_optimize, evaluate_fn=evaluate, forward_fn=forward)
+
+    r = subparsers.add_parser(
+        "reproduce", help="run the paper's eight optimizations and write tables.md beside "
+                          "its Tables 2 and 3")
+    r.add_argument("--quick", action="store_true",
+                   help="coarse mesh, few steps and iterations (a pipeline check, minutes)")
+    r.add_argument("--max-iter", type=_positive_int("--max-iter"),
+                   help="MMA iterations per optimization (default 3 with --quick, else 50)")
+    r.add_argument("--out", default="results/reproduce",
+                   help="output folder (default results/reproduce)")
+    r.add_argument("--case", type=int, choices=CASES, action="append",
+                   help="run only this case (repeatable; default all four)")
+    r.add_argument("--resume", action="store_true", help="continue interrupted optimizations")
+    r.add_argument("--config", help="TOML file of base parameters (--quick coarsens it)")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=cmd_reproduce, evaluate_fn=evaluate, forward_fn=forward)

@@ -1,0 +1,101 @@
+"""The ``optimize`` and ``reproduce`` subcommands (flapshell.optimize.commands) on the fake physics.
+
+The parser is built here with ``add_parsers`` (as flapshell.cli does) so that the fake
+evaluator and forward runner can be injected.
+"""
+
+import argparse
+
+import pytest
+
+from fake_physics import FakePhysics
+from flapshell.optimize.commands import add_parsers
+
+
+def run(argv, fp):
+    parser = argparse.ArgumentParser(prog="flapshell")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parsers(sub, evaluate=fp.evaluate, forward=fp.forward)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+@pytest.fixture
+def coarse(tmp_path):
+    path = tmp_path / "coarse.toml"
+    path.write_text("[wing]\nn_span = 8\nn_chord = 4\n[time]\nsteps_per_cycle = 20\n"
+                    "n_cycles = 2\n")
+    return str(path)
+
+
+def test_optimize_command_writes_the_run_folder(tmp_path, coarse, capsys):
+    fp = FakePhysics()
+    out = tmp_path / "run"
+    rc = run(["optimize", "--case", "1", "--problem", "min-power", "--max-iter", "30",
+              "--config", coarse, "--out", str(out)], fp)
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "min-power (Eq. (29))" in text and "CP_ave" in text and "active" in text
+    assert "evaluation 1:" in text  # progress lines without --quiet
+    for name in ("summary.json", "thickness.csv", "convergence.csv", "convergence.png",
+                 "thickness_map.png", "history.csv"):
+        assert (out / name).is_file()
+    rc = run(["optimize", "--case", "1", "--problem", "min-power", "--config", coarse,
+              "--out", str(out), "--quiet"], fp)
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--resume" in err
+    rc = run(["optimize", "--case", "1", "--problem", "min-power", "--max-iter", "31",
+              "--config", coarse, "--out", str(out), "--quiet", "--resume"], fp)
+    assert rc == 0
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["optimize", "--case", "5", "--problem", "max-thrust"], "--case"),
+    (["optimize", "--case", "1", "--problem", "max-lift"], "--problem"),
+    (["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "0"],
+     "--max-iter must be >= 1"),
+    (["reproduce", "--max-iter", "x"], "--max-iter must be an integer"),
+])
+def test_bad_flags_are_usage_errors(argv, needle, capsys):
+    with pytest.raises(SystemExit) as e:
+        run(argv, FakePhysics())
+    assert e.value.code == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_bad_config_is_exit_2_before_any_work(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[wing]\nspan = 1.0\n")
+    fp = FakePhysics()
+    rc = run(["optimize", "--case", "2", "--problem", "max-thrust", "--config", str(bad),
+              "--out", str(tmp_path / "never")], fp)
+    assert rc == 2 and "span" in capsys.readouterr().err
+    assert fp.calls == fp.forward_calls == 0 and not (tmp_path / "never").exists()
+
+
+def test_failed_solves_are_exit_3(tmp_path, coarse, capsys):
+    from flapshell.structure.solvers import NewtonConvergenceError
+
+    fp = FakePhysics(fail_calls={1})
+    rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse,
+              "--out", str(tmp_path / "a"), "--quiet"], fp)
+    assert rc == 3 and "OptimizationFailed" in capsys.readouterr().err
+
+    class Diverging(FakePhysics):
+        def forward(self, cfg, thickness, out):
+            raise NewtonConvergenceError(3, 25, [1.0, 10.0])
+
+    rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse,
+              "--out", str(tmp_path / "b"), "--quiet"], Diverging())
+    assert rc == 3 and "Newton did not converge" in capsys.readouterr().err
+
+
+def test_reproduce_command_quick(tmp_path, capsys):
+    fp = FakePhysics()
+    rc = run(["reproduce", "--quick", "--max-iter", "2", "--case", "3", "--out",
+              str(tmp_path / "r"), "--quiet"], fp)
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 optimizations finished" in out and "mass constraint active" in out
+    assert (tmp_path / "r" / "tables.md").is_file()
