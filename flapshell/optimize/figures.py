@@ -128,8 +128,10 @@ def plot_thickness_maps(mesh, designs: Mapping[str, np.ndarray], path: str | Pat
 
 
 def _arrow(ax, x: np.ndarray, y: np.ndarray, color) -> None:
-    """An arrow along the curve at a quarter of its length: the direction of the phase loop."""
-    k = max(1, x.size // 4)
+    """An arrow along the curve where beta changes fastest (mid-stroke): the loop's direction."""
+    if x.size < 2:
+        return
+    k = int(np.argmax(np.abs(np.diff(x)))) + 1
     ax.annotate("", xy=(x[k], y[k]), xytext=(x[k - 1], y[k - 1]),
                 arrowprops=dict(arrowstyle="->", color=color, lw=1.5))
 
