@@ -4,7 +4,7 @@
 bad input (one line naming the parameter, before any work), 3 on a failed solve (the
 baseline or verification forward run diverged, or the optimizer gave up after repeated
 failed evaluations), 1 for ``reproduce`` when some optimizations failed and the others
-finished.
+finished, or when the adjoint evaluator (:mod:`flapshell.sensitivity`) is not available.
 """
 
 from __future__ import annotations
@@ -49,6 +49,9 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     except _failed_solve_types() as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 3
+    except ImportError as exc:  # the adjoint evaluator is missing
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
     print(f"case {s['case']}, {s['problem']} (Eq. {s['equation']}): {s['iterations']} iterations, "
@@ -86,6 +89,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     except _failed_solve_types() as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 3
+    except ImportError as exc:  # the adjoint evaluator is missing
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     failed = [k for k, v in s["runs"].items() if "failed" in v]
     for ch in s["checks"]:
         verdict = {None: "n/a", True: "agrees", False: "DIFFERS"}[ch["agrees"]]

@@ -71,7 +71,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "PROBLEMS", "Problem", "get_problem", "PaperRow", "PAPER_TABLE_2", "PAPER_TABLE_3",
     "paper_row", "STRESS_LIMIT_PA", "ACTIVE_TOL", "VERIFY_TOL", "Baseline", "uniform_mass",
-    "element_mass_gradient", "run_baseline", "default_forward", "paper_run_settings",
+    "element_mass_gradient", "run_baseline", "default_evaluate", "default_forward", "paper_run_settings",
     "MMAEvaluate", "OptimizationOutcome", "optimize_case", "read_evaluations", "design_features",
     "thickness_csv_bytes",
 ]
@@ -198,6 +198,17 @@ def uniform_mass(cfg: Config) -> float:
 
 
 Forward = Callable[[Config, np.ndarray, Path], dict]
+
+
+def default_evaluate():
+    """:func:`flapshell.sensitivity.evaluate`, the adjoint evaluator; an ImportError that says
+    so when it is not available (resolved before any solve, not after the baseline run)."""
+    try:
+        from flapshell.sensitivity import evaluate
+    except ImportError as exc:
+        raise ImportError(f"the adjoint evaluator flapshell.sensitivity.evaluate is not "
+                          f"available ({exc}); pass evaluate=...") from exc
+    return evaluate
 
 
 def default_forward(cfg: Config, thickness: np.ndarray, out: Path) -> dict:
@@ -398,9 +409,7 @@ class MMAEvaluate:
         if x.shape != (self.n,):
             raise ValueError(f"design has shape {x.shape}; the mesh has {self.n} elements")
         self.n_calls += 1
-        evaluate = self._evaluate
-        if evaluate is None:
-            from flapshell.sensitivity import evaluate  # the adjoint (issue 6 dependency)
+        evaluate = default_evaluate() if self._evaluate is None else self._evaluate
         p, b = self.problem, self.baseline
         t = self.thickness_m(x)
         try:
@@ -586,7 +595,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         Continue the optimization in ``out_dir/checkpoint`` (bit-identical iterates).
     evaluate : callable, optional
         Function/gradient evaluator, signature of :func:`flapshell.sensitivity.evaluate`
-        (the default, imported when first needed); see :class:`MMAEvaluate`.
+        (the default, imported before any solve); see :class:`MMAEvaluate`.
     progress : callable, optional
         Called with one line of text per stage and per evaluation.
     forward : callable, optional
@@ -607,6 +616,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     ValueError
         Bad ``case``, ``problem``, ``max_iter``, an existing run without ``resume``, or a resume
         of another problem/config; all before any solve.
+    ImportError
+        ``evaluate`` is None and :mod:`flapshell.sensitivity` has no ``evaluate``.
     OptimizationFailed
         The driver gave up (failed start design, too many consecutive failed evaluations).
     NewtonConvergenceError, CouplingConvergenceError
@@ -648,6 +659,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     if not xmin <= x0_mm <= xmax:
         raise ValueError(f"material.thickness = {cfg.material.thickness!r} m lies outside the "
                          f"bounds [{xmin}, {xmax}] mm of {p.name}, case {case}")
+    evaluate = default_evaluate() if evaluate is None else evaluate
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").unlink(missing_ok=True)  # products of an older run are stale
 
@@ -699,9 +711,20 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     t_file = read_thickness(out_dir / "thickness.csv", mesh.n_elements)
     if not np.array_equal(t_file, t_opt_m):
         raise RuntimeError("thickness.csv does not read back the optimal design exactly")
-    say(f"case {case}, {p.name}: verification forward run of thickness.csv -> {out_dir / 'optimum'}")
-    fwd = default_forward if forward is None else forward
-    ver = json.loads(json.dumps(fwd(cfg, t_file, out_dir / "optimum"), default=_json_default))
+    marker = ckpt / "verification.json"  # reuse on a resume of a finished run
+    stored = json.loads(marker.read_text()) if marker.is_file() else {}
+    if (stored.get("x_sha1") == _x_key(result.x) and stored.get("config") == rec["config"]
+            and (out_dir / "optimum" / "summary.json").is_file()):
+        ver = stored["summary"]
+        say(f"case {case}, {p.name}: verification run of this design reused from "
+            f"{out_dir / 'optimum'}")
+    else:
+        say(f"case {case}, {p.name}: verification forward run of thickness.csv -> "
+            f"{out_dir / 'optimum'}")
+        fwd = default_forward if forward is None else forward
+        ver = json.loads(json.dumps(fwd(cfg, t_file, out_dir / "optimum"), default=_json_default))
+        _atomic_write(marker, json.dumps({"x_sha1": _x_key(result.x), "config": rec["config"],
+                                          "summary": ver}, default=_json_default).encode())
     t_ver = time.perf_counter() - t0
 
     summary = _summary(cfg, p, baseline, result, ckpt, fun, t_file, ver, settings, mesh)

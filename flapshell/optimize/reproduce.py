@@ -30,8 +30,6 @@ from pathlib import Path
 import time
 from typing import Callable
 
-import numpy as np
-
 from flapshell.config import CASES, Config, with_overrides
 from .driver import OptimizationFailed
 from .problems import (
@@ -117,6 +115,10 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     for c in cases:  # refuse before any work
         for p in PROBLEMS:
             _check_resume(_run_dir(out, c, p) / "checkpoint", resume)
+    if evaluate is None:
+        from .problems import default_evaluate
+
+        evaluate = default_evaluate()
     out.mkdir(parents=True, exist_ok=True)
 
     def say(line: str) -> None:

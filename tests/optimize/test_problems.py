@@ -247,3 +247,26 @@ def test_bad_input_is_an_error_before_any_work(tmp_path, kwargs, needle):
         optimize_case(args["cfg"], args["case"], args["problem"], tmp_path / "run",
                       max_iter=args["max_iter"], evaluate=fp.evaluate, forward=fp.forward)
     assert fp.calls == 0 and fp.forward_calls == 0
+
+
+def test_resume_of_a_finished_run_repeats_nothing(tmp_path):
+    fp = FakePhysics()
+    first = optimize_case(CFG, 4, "max-thrust", tmp_path / "run", max_iter=40,
+                          evaluate=fp.evaluate, forward=fp.forward)
+    calls = (fp.calls, fp.forward_calls)
+    again = optimize_case(CFG, 4, "max-thrust", tmp_path / "run", max_iter=40, resume=True,
+                          evaluate=fp.evaluate, forward=fp.forward)
+    assert (fp.calls, fp.forward_calls) == calls
+    strip = lambda s: {k: v for k, v in s.items() if k != "timing"}  # noqa: E731
+    assert strip(first.summary) == strip(again.summary)
+
+
+def test_missing_adjoint_is_reported_before_the_baseline(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    monkeypatch.setitem(sys.modules, "flapshell.sensitivity", types.ModuleType("flapshell.sensitivity"))
+    fp = FakePhysics()
+    with pytest.raises(ImportError, match="flapshell.sensitivity.evaluate is not available"):
+        optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, forward=fp.forward)
+    assert fp.forward_calls == 0
