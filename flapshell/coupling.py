@@ -180,9 +180,12 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
             newton_total += rep.iterations
             u_k = new_state.u
         state = new_state
-        f_prev = f_body
-        steps.append(CoupledStep(t, state.u, state.v, state.a, sol.gamma, wake,
-                                 loads.nodal_forces.reshape(-1, 3) @ R if air else np.zeros((mesh.n_nodes, 3)),
+        # The step's load is the one of the converged state (the last aerodynamic solve, at
+        # u_i): it enters the next step's alpha-weighted force, exactly as the adjoint assumes.
+        f_prev = np.zeros((mesh.n_nodes, 6))
+        if air:
+            f_prev[:, :3] = loads.nodal_forces.reshape(-1, 3) @ R
+        steps.append(CoupledStep(t, state.u, state.v, state.a, sol.gamma, wake, f_prev[:, :3].copy(),
                                  loads.delta_p, loads.force if air else np.zeros(3),
                                  loads.power if air else 0.0, k, newton_total, tuple(hist)))
         wake = advance_wake(sol, wake, dt, prm)

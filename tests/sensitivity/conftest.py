@@ -1,0 +1,29 @@
+"""A coarse coupled run shared by the sensitivity tests (2 x 4 panels, one 20-step cycle)."""
+
+import numpy as np
+import pytest
+
+from flapshell.config import Config, with_overrides
+
+
+def coarse_config(**solver):
+    """2 x 4 panels (16 triangles), one cycle of 20 steps, tight solver tolerances (the
+    finite-difference checks need the forward run converged well below the FD step effect)."""
+    return with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"n_cycles": 1, "steps_per_cycle": 20},
+                          solver={"newton_tol": 1e-12, "coupling_tol": 1e-12, **solver})
+
+
+def coarse_thickness(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return 8e-4 * (1.0 + 0.2 * rng.standard_normal(16))
+
+
+@pytest.fixture(scope="session")
+def coarse_run():
+    from flapshell import enable_x64
+    from flapshell.coupling import simulate_coupled
+    from flapshell.sensitivity.adjoint import _relations
+
+    enable_x64()
+    run = simulate_coupled(coarse_config(), thickness=coarse_thickness())
+    return {"run": run, "relations": _relations(run)}

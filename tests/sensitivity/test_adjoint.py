@@ -1,0 +1,87 @@
+"""Total-derivative verification of the design gradients (coarse case, fast).
+
+* Adjoint gradient . d against a central finite difference of the full coupled run along a
+  seeded random direction d: relative error <= 1e-5. Step: thickness + eps d with
+  |d_e| ~ 1e-4 m and eps = 1e-3 (a relative thickness change of about 1e-4); the forward
+  runs are converged to 1e-12 (Newton and sub-iterations) so that their error is far below
+  the difference.
+* Adjoint against the direct method (paper Eq. 23, forward mode) on the same direction:
+  relative 1e-8 (both solve their step systems to 1e-10 relative).
+* Mass gradient against its closed form 2 rho A_e (and the run summary's mass).
+"""
+
+import numpy as np
+import pytest
+
+from flapshell.config import ConfigError, with_overrides
+from flapshell.sensitivity import adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient
+
+from .conftest import coarse_config, coarse_thickness
+
+EPS = 1e-3
+
+
+@pytest.fixture(scope="module")
+def gradients(coarse_run):
+    g, rep = adjoint_gradients(coarse_run["run"], ("CT", "CP", "CL"))
+    return g, rep
+
+
+@pytest.fixture(scope="module")
+def direction():
+    return 1e-4 * np.random.default_rng(3).standard_normal(16)
+
+
+@pytest.fixture(scope="module")
+def finite_differences(direction):
+    cfg = coarse_config()
+    h0 = coarse_thickness()
+    vp = evaluate(cfg, h0 + EPS * direction, functions=()).values
+    vm = evaluate(cfg, h0 - EPS * direction, functions=()).values
+    return {k: (vp[k] - vm[k]) / (2 * EPS) for k in ("CT", "CP", "CL", "eta", "mass")}
+
+
+@pytest.mark.parametrize("name", ["CT", "CP"])
+def test_adjoint_matches_central_difference(gradients, direction, finite_differences, name):
+    g, _ = gradients
+    fd = finite_differences[name]
+    assert g[name] @ direction == pytest.approx(fd, rel=1e-5)
+
+
+def test_lift_gradient_matches_central_difference(gradients, direction, finite_differences):
+    g, _ = gradients
+    fd = finite_differences["CL"]
+    assert abs(g["CL"] @ direction - fd) <= 1e-5 * abs(fd)
+
+
+def test_adjoint_equals_direct_method(coarse_run, gradients, direction):
+    g, rep = gradients
+    d, rep_d = direct_derivatives(coarse_run["run"], direction[None], ("CT", "CP", "CL"))
+    for k in ("CT", "CP", "CL"):
+        assert g[k] @ direction == pytest.approx(d[k][0], rel=1e-8), k
+    assert rep.max_residual <= 1e-9 and rep_d.max_residual <= 1e-9
+
+
+def test_evaluate_eta_and_mass(coarse_run, gradients, direction, finite_differences):
+    ev = evaluate(coarse_config(), coarse_thickness(), functions=("eta", "mass"))
+    assert set(ev.gradients) == {"eta", "mass"}
+    assert ev.gradients["eta"] @ direction == pytest.approx(finite_differences["eta"], rel=1e-5)
+    cfg = coarse_config()
+    mass, g_mass = mass_and_gradient(cfg, coarse_thickness())
+    from flapshell.mesh import wing_mesh
+
+    np.testing.assert_allclose(g_mass, 2 * cfg.material.density * wing_mesh(cfg.wing).element_areas(), rtol=1e-14)
+    assert ev.values["mass"] == pytest.approx(mass, rel=1e-14)
+    assert ev.gradients["mass"] @ direction == pytest.approx(finite_differences["mass"], rel=1e-8)
+    # values are those of the forward run's summary
+    assert ev.values["CT"] == pytest.approx(finite_differences and ev.summary["CT_ave"], rel=0)
+
+
+def test_bad_input_is_refused_before_work():
+    cfg = coarse_config()
+    with pytest.raises(ConfigError, match="force_method"):
+        evaluate(with_overrides(cfg, aero={"force_method": "kutta-joukowski"}), coarse_thickness())
+    with pytest.raises(ConfigError, match="thickness"):
+        evaluate(cfg, -coarse_thickness())
+    with pytest.raises(ConfigError, match="functions"):
+        evaluate(cfg, coarse_thickness(), functions=("thrust",))

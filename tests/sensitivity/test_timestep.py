@@ -1,0 +1,78 @@
+"""Kernel level of the gradient verification: the step's tangent and transpose maps.
+
+* The transposes of the lattice maps satisfy <A x, y> = <x, A^T y> (dot-product test).
+* The linearized step at a converged state: its residuals vanish (the local relations are the
+  forward solver's), and its reverse product is the transpose of its forward product on random
+  state and thickness directions (the VJP and JVP kernels, the GMRES solves and the chaining
+  agree to the solve tolerance).
+"""
+
+import numpy as np
+import pytest
+
+from flapshell.aero.lattice import lattice_segments, segment_strengths
+from flapshell.sensitivity.timestep import (
+    SolveStats, StepLinearization, lattice_segments_transpose, segment_strengths_transpose,
+)
+
+
+def test_lattice_transposes_dot_product():
+    rng = np.random.default_rng(1)
+    for m, n in ((1, 3), (4, 2), (3, 5)):
+        G = rng.standard_normal((m + 1, n + 1, 3))
+        a, b = lattice_segments(G)
+        ab, bb = rng.standard_normal(a.shape), rng.standard_normal(b.shape)
+        lhs = np.sum(a * ab) + np.sum(b * bb)
+        assert lhs == pytest.approx(np.sum(G * lattice_segments_transpose(ab, bb, m, n)), rel=1e-13)
+        g = rng.standard_normal((m, n))
+        s = segment_strengths(g)
+        sb = rng.standard_normal(s.shape)
+        assert np.dot(s, sb) == pytest.approx(np.sum(g * segment_strengths_transpose(sb, m, n)), rel=1e-13)
+
+
+def _random_state(rng, model, nc, ns, rows, scale):
+    n = model.n_nodes
+    st = {"u": rng.standard_normal((n, 6)), "v": rng.standard_normal((n, 6)), "a": rng.standard_normal((n, 6)),
+          "f": rng.standard_normal((n, 3)), "gamma": rng.standard_normal((nc, ns)),
+          "W": rng.standard_normal((rows, ns + 1, 3)), "Gw": rng.standard_normal((rows, ns))}
+    for k in ("u", "v", "a"):
+        st[k] = model.to_full(model.to_free(st[k]))
+    return {k: scale.get(k, 1.0) * v for k, v in st.items()}
+
+
+def test_step_residuals_vanish_at_converged_state(coarse_run):
+    run, rel = coarse_run["run"], coarse_run["relations"]
+    cfg = run.config
+    for i in (1, 5, cfg.time.n_steps):
+        lin = StepLinearization(rel, run, i, run.extra["model"].thickness, cfg, 1e-10)
+        out = rel.chain_eval(*lin.prim, lin.c)
+        R_a = np.asarray(out[0])
+        scale = np.max(np.abs(np.asarray(lin.c.colloc0))) / cfg.dt  # velocity scale
+        assert np.max(np.abs(R_a)) < 1e-9 * scale
+        np.testing.assert_allclose(np.asarray(out[1]), run.steps[i].loads_body, rtol=0, atol=1e-10 * np.max(np.abs(run.steps[i].loads_body)))
+        np.testing.assert_allclose(np.asarray(out[5]), run.steps[i].v, atol=1e-9 * np.max(np.abs(run.steps[i].v)))
+
+
+def test_step_vjp_is_transpose_of_jvp(coarse_run):
+    """<s_bar_i, J s_dot> + <w, q_dot> = <J^T (s_bar_i, w), (s_dot, h_dot)> on random directions."""
+    run, rel = coarse_run["run"], coarse_run["relations"]
+    cfg = run.config
+    model = run.extra["model"]
+    nc, ns = cfg.wing.n_chord, cfg.wing.n_span
+    rng = np.random.default_rng(7)
+    for i in (1, 3, cfg.time.n_steps - 1):
+        lin = StepLinearization(rel, run, i, model.thickness, cfg, 1e-11)
+        r = lin.r
+        scale = {"u": 1e-3, "v": 1e-1, "a": 10.0, "f": 1e-2, "gamma": 1e-2, "W": 1e-3, "Gw": 1e-2}
+        sdot = _random_state(rng, model, nc, ns, r, scale)
+        hdot = 1e-5 * rng.standard_normal(model.n_elements)
+        sbar = _random_state(rng, model, nc, ns, r + 1, {})
+        w = {"force": rng.standard_normal(3), "power": rng.standard_normal(), "SE": rng.standard_normal(),
+             "KE": rng.standard_normal(), "PD": rng.standard_normal()}
+        stats = SolveStats([], [])
+        s_out, q = lin.jvp(sdot, hdot, stats)
+        prev_bar, h_bar = lin.vjp(sbar, w, stats)
+        lhs = sum(np.sum(sbar[k] * s_out[k]) for k in sbar) + float(w["force"] @ q["force"]) + sum(
+            w[k] * q[k] for k in ("power", "SE", "KE", "PD"))
+        rhs = sum(np.sum(prev_bar[k] * sdot[k]) for k in sdot) + float(h_bar @ hdot)
+        assert lhs == pytest.approx(rhs, rel=1e-8), (i, lhs, rhs)
