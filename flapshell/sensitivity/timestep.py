@@ -53,12 +53,12 @@ import scipy.sparse.linalg as spla
 from flapshell.aero.biot_savart import (
     segment_normal_influence,
     segment_velocities,
-    segment_velocities_jax,
     segment_velocities_jvp,
     segment_velocities_vjp,
 )
 from flapshell.aero.lattice import (
     collocation_points,
+    ring_corners,
     incidence_matrix,
     lattice_segments,
     n_spanwise_segments,
@@ -132,13 +132,26 @@ jax.tree_util.register_pytree_node(
 )
 
 #: names of the primal inputs of :meth:`StepRelations.chain`, in order
-CHAIN_INPUTS = ("u", "gamma", "u_p", "v_p", "a_p", "gamma_p", "w0", "g0", "v_far", "w_far", "h")
+CHAIN_INPUTS = ("u", "gamma", "u_p", "v_p", "a_p", "gamma_p", "w0", "g0", "v_far", "w_far", "v_wing", "v_near",
+                "w_near")
 #: names of its outputs, in order
-CHAIN_OUTPUTS = ("R_a", "f", "force", "power", "corners", "v", "a", "SE", "KE", "PD")
+CHAIN_OUTPUTS = ("R_a", "f", "force", "power", "corners", "v", "a")
+#: the near-field segment sets: wing rings, wake segments on the trailing edge, streamwise ones
+NEAR_SETS = ("wing", "near", "stream")
 
 
 class StepRelations:
     """The differentiable relations of one step for a given run (jitted once per run).
+
+    The step's local relations are split where the near-field Biot-Savart sums sit, so that
+    those run in the compiled kernels with their hand-written JVP/VJP (as in the forward
+    solver) and JAX sees only panel-local work:
+
+    ``geometry(u)`` -> collocation points, ring corners;
+    ``near_sets(corners, gamma, w0, g0)`` -> segment end points and strengths of the wing
+    lattice, of the wake segments attached to the trailing edge and of the streamwise ones
+    (linear);  compiled sums -> v_wing, v_near, w_near at the collocation points;
+    ``chain(...)`` -> residual R_a, loads, force, power, corners, Newmark v and a.
 
     Parameters
     ----------
@@ -156,43 +169,57 @@ class StepRelations:
         self.offset = jnp.asarray(offset, dtype=float)
         self.X = jnp.asarray(model.nodes)
         self.alpha = model.damping_alpha
+        self.chain_eval = jax.jit(self.chain)
         self.chain_vjp = jax.jit(self._chain_vjp)
         self.chain_vjp_y = jax.jit(self._chain_vjp_y)
         self.chain_jvp = jax.jit(self._chain_jvp)
-        self.chain_jvp_y = jax.jit(self._chain_jvp_y)
+        self.geometry_eval = jax.jit(self.geometry)
+        self.geometry_vjp = jax.jit(lambda u, c, cot: jax.vjp(lambda uu: self.geometry(uu, c), u)[1](cot)[0])
+        self.geometry_jvp = jax.jit(lambda u, c, du: jax.jvp(lambda uu: self.geometry(uu, c), (u,), (du,))[1])
+        self.near_sets_eval = jax.jit(self.near_sets)
+        self.near_sets_vjp = jax.jit(lambda prim, cot: jax.vjp(self.near_sets, *prim)[1](cot))
         self.residual_vjp = jax.jit(self._residual_vjp)
         self.residual_jvp = jax.jit(self._residual_jvp)
-        self.chain_eval = jax.jit(self.chain)
         self.quantities_vjp = jax.jit(self._quantities_vjp)
+        self.quantities_jvp = jax.jit(self._quantities_jvp)
 
     # -- local relations ------------------------------------------------------------------
-    def chain(self, u, gamma, u_p, v_p, a_p, gamma_p, w0, g0, v_far, w_far, h, c: StepConstants):
-        """All local relations of the step (see the module docstring); outputs CHAIN_OUTPUTS."""
+    def _inertial(self, u, v, c: StepConstants):
+        x = (self.X + u[:, :3] + self.offset) @ c.R.T
+        V = jnp.cross(c.omega_in, x) + v[:, :3] @ c.R.T
+        nc, ns = self.nc, self.ns
+        return x.reshape(nc + 1, ns + 1, 3), V.reshape(nc + 1, ns + 1, 3)
+
+    def geometry(self, u, c: StepConstants):
+        """Collocation points (nc ns, 3) and ring corners (nc+1, ns+1, 3) of the configuration u."""
+        P, _ = self._inertial(u, jnp.zeros_like(u), c)
+        return collocation_points(P).reshape(-1, 3), ring_corners(P)
+
+    def near_sets(self, corners, gamma, w0, g0):
+        """(a, b, g) of the three near-field segment sets (NEAR_SETS), linear in the inputs."""
+        nc, ns = self.nc, self.ns
+        a_w, b_w = lattice_segments(corners)
+        g_w = segment_strengths(gamma)
+        te = corners[-1]
+        g_ch0 = jnp.pad(g0, (1, 0)) - jnp.pad(g0, (0, 1))  # chordwise segments of wake ring 0
+        n_sp = n_spanwise_segments(nc, ns)
+        return (a_w, b_w, g_w,
+                jnp.concatenate([te[:-1], te]), jnp.concatenate([te[1:], w0]), jnp.concatenate([g0, g_ch0]),
+                jnp.concatenate([a_w[n_sp:], te]), jnp.concatenate([b_w[n_sp:], w0]),
+                jnp.concatenate([g_w[n_sp:], g_ch0]))
+
+    def chain(self, u, gamma, u_p, v_p, a_p, gamma_p, w0, g0, v_far, w_far, v_wing, v_near, w_near,
+              c: StepConstants):
+        """Panel-local relations of the step (see the class docstring); outputs CHAIN_OUTPUTS."""
         nc, ns = self.nc, self.ns
         am, af, beta_, gamma_ = self.gp
         v, a = solvers.newmark_update(u, u_p, v_p, a_p, self.dt, beta_, gamma_)
-        x = (self.X + u[:, :3] + self.offset) @ c.R.T
-        V = jnp.cross(c.omega_in, x) + v[:, :3] @ c.R.T
-        P = x.reshape(nc + 1, ns + 1, 3)
-        Vg = V.reshape(nc + 1, ns + 1, 3)
+        P, Vg = self._inertial(u, v, c)
         geom = panel_geometry(P)
         colloc = geom.collocation.reshape(-1, 3)
         dc = colloc - c.colloc0
         v_far_loc = v_far + jnp.einsum("pij,pj->pi", c.grad_v, dc)
         w_far_loc = w_far + jnp.einsum("pij,pj->pi", c.grad_w, dc)
-        corners = geom.corners
-        a_w, b_w = lattice_segments(corners)
-        g_w = segment_strengths(gamma)
-        te = corners[-1]
-        g_ch0 = jnp.pad(g0, (1, 0)) - jnp.pad(g0, (0, 1))  # chordwise segments of wake ring 0
-        a_n = jnp.concatenate([te[:-1], te])
-        b_n = jnp.concatenate([te[1:], w0])
-        g_n = jnp.concatenate([g0, g_ch0])
-        v_wing = segment_velocities_jax(colloc, a_w, b_w, g_w, self.core, self.mirror)
-        v_near = segment_velocities_jax(colloc, a_n, b_n, g_n, self.core, self.mirror)
-        n_sp = n_spanwise_segments(nc, ns)
-        w_near = segment_velocities_jax(colloc, jnp.concatenate([a_w[n_sp:], te]), jnp.concatenate([b_w[n_sp:], w0]),
-                                        jnp.concatenate([g_w[n_sp:], g_ch0]), self.core, self.mirror)
         v_kin = self.v_inf[None, :] - collocation_points(Vg).reshape(-1, 3)
         normals = geom.normals.reshape(-1, 3)
         v_wake = v_near + v_far_loc
@@ -202,8 +229,7 @@ class StepRelations:
         f_body = F_nodes.reshape(-1, 3) @ c.R
         force = F_nodes.sum(axis=(0, 1))
         power = -jnp.sum(F_nodes * Vg)
-        SE, KE, PD = self.quantities(u, v, h, c.omega_body)
-        return R_a, f_body, force, power, corners, v, a, SE, KE, PD
+        return R_a, f_body, force, power, geom.corners, v, a
 
     def quantities(self, u, v, h, omega_body):
         """Strain energy, kinetic energy (absolute velocity) and damping power (J, J, W) of u, v.
@@ -235,17 +261,14 @@ class StepRelations:
         return f(cot)
 
     def _chain_vjp_y(self, prim, c, cot_ra, cot_f):
-        """Cotangents on (u, gamma) only, for cotangents on R_a and f only (the linear solve)."""
-        out, f = jax.vjp(lambda u, g: self.chain(u, g, *prim[2:], c), prim[0], prim[1])
-        zeros = jax.tree_util.tree_map(jnp.zeros_like, out)
-        return f((cot_ra, cot_f) + tuple(zeros[2:]))
+        """Cotangents on (u, gamma, v_wing, v_near, w_near) for cotangents on R_a and f only."""
+        def fn(u, g, vw, vn, wn):
+            return self.chain(u, g, *prim[2:10], vw, vn, wn, c)[:2]
+        _, f = jax.vjp(fn, prim[0], prim[1], *prim[10:13])
+        return f((cot_ra, cot_f))
 
     def _chain_jvp(self, prim, c, tan):
         return jax.jvp(lambda *p: self.chain(*p, c), prim, tan)[1]
-
-    def _chain_jvp_y(self, prim, c, du, dg):
-        out = jax.jvp(lambda u, g: self.chain(u, g, *prim[2:], c), (prim[0], prim[1]), (du, dg))[1]
-        return out[0], out[1]
 
     def _residual_vjp(self, prim, c, lam):
         _, f = jax.vjp(lambda *p: self.residual(*p, c), *prim)
@@ -257,6 +280,9 @@ class StepRelations:
     def _quantities_vjp(self, u, v, h, omega_body, cot):
         _, f = jax.vjp(lambda uu, vv, hh: self.quantities(uu, vv, hh, omega_body), u, v, h)
         return f(cot)
+
+    def _quantities_jvp(self, u, v, h, omega_body, du, dv, dh):
+        return jax.jvp(lambda uu, vv, hh: self.quantities(uu, vv, hh, omega_body), (u, v, h), (du, dv, dh))[1]
 
 
 # ------------------------------------------------------------------ one converged step
@@ -283,7 +309,7 @@ class StepLinearization:
         model = rel.model
         self.model = model
         nc, ns = rel.nc, rel.ns
-        prm_core, mirror = rel.core, rel.mirror
+        core, mirror = rel.core, rel.mirror
         s, sp_ = run.steps[i], run.steps[i - 1]
         frame = run.extra["frame"]
         t = s.t
@@ -293,8 +319,7 @@ class StepLinearization:
         om_f, omd_f = frame.rates(sp_.t + (1.0 - af) * rel.dt)
         # converged geometry (NumPy, the forward relations)
         x = (model.nodes + s.u[:, :3] + np.asarray(rel.offset)) @ R.T
-        P = x.reshape(nc + 1, ns + 1, 3)
-        geom = panel_geometry(P)
+        geom = panel_geometry(x.reshape(nc + 1, ns + 1, 3))
         self.corners = geom.corners
         colloc0 = geom.collocation.reshape(-1, 3)
         normals = geom.normals.reshape(-1, 3)
@@ -308,7 +333,6 @@ class StepLinearization:
         self.wa, self.wb, self.wg = wa, wb, wg
         far, stream = _far_masks(r, ns)
         self.far, self.stream = far, stream
-        zeros_p = np.zeros_like(colloc0)
         grad_v = np.zeros((colloc0.shape[0], 3, 3))
         grad_w = np.zeros_like(grad_v)
         v_far = np.zeros_like(colloc0)
@@ -319,7 +343,7 @@ class StepLinearization:
                 for k in range(3):
                     e = np.zeros_like(colloc0)
                     e[:, k] = 1.0
-                    vv, dv = segment_velocities_jvp(colloc0, a_, b_, g_, prm_core, mirror, e, np.zeros_like(a_),
+                    vv, dv = segment_velocities_jvp(colloc0, a_, b_, g_, core, mirror, e, np.zeros_like(a_),
                                                     np.zeros_like(a_), np.zeros(a_.shape[0]))
                     grad[:, :, k] = dv
                 val[:] = vv
@@ -330,10 +354,16 @@ class StepLinearization:
             w0, g0 = wake.nodes[0], wake.strengths[0]
         else:  # no wake yet: zero-strength placeholders (their cotangents are discarded)
             w0, g0 = geom.corners[-1] + np.array([1.0, 0.0, 0.0]) * rel.dt, np.zeros(ns)
+        # near-field segment sets and their velocities at the collocation points
+        self.near_prim = tuple(jnp.asarray(z) for z in (geom.corners, s.gamma, w0, g0))
+        sets = [np.asarray(z) for z in rel.near_sets_eval(*self.near_prim)]
+        self.sets = [tuple(sets[3 * k:3 * k + 3]) for k in range(3)]
+        v_near = [segment_velocities(colloc0, a_, b_, g_, core, mirror) for a_, b_, g_ in self.sets]
         self.prim = tuple(jnp.asarray(z) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0, g0,
-                                                   v_far, w_far, h))
-        f = np.asarray(s.loads_body)
-        self.res_prim = tuple(jnp.asarray(z) for z in (s.u, sp_.u, sp_.v, sp_.a, h, f, sp_.loads_body))
+                                                   v_far, w_far, *v_near))
+        self.h = jnp.asarray(h)
+        self.u, self.v = jnp.asarray(s.u), jnp.asarray(s.v)
+        self.res_prim = tuple(jnp.asarray(z) for z in (s.u, sp_.u, sp_.v, sp_.a, h, s.loads_body, sp_.loads_body))
         # factorizations: structural Newton matrix dR_s/du (loads fixed) and the wing influence C1
         coef = jnp.array([*rel.gp, rel.dt, model.damping_alpha])
         kt_e = solvers._dynamic_kernel_jit(model.data, model.tri_jax, jnp.asarray(s.u), jnp.asarray(sp_.u),
@@ -341,13 +371,11 @@ class StepLinearization:
                                            jnp.asarray(om_f), jnp.asarray(omd_f), rel.offset)
         self.K = model.pattern.assemble(kt_e).tocsc()
         self.K_lu = spla.splu(self.K)
-        a_w, b_w = lattice_segments(geom.corners)
-        C1 = segment_normal_influence(colloc0, normals, a_w, b_w, prm_core, mirror) @ incidence_matrix(nc, ns)
+        a_w, b_w = self.sets[0][0], self.sets[0][1]
+        C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ incidence_matrix(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)
-        self.a_w, self.b_w = a_w, b_w
-        self.g_wing = segment_strengths(s.gamma)
-        n_loc = min(cfg.aero.n_free_wake + 1, r + 1)
-        self.n_loc = n_loc
+        self.a_w, self.b_w, self.g_wing = a_w, b_w, self.sets[0][2]
+        self.n_loc = min(cfg.aero.n_free_wake + 1, r + 1)
         self.n_free, self.n_g = model.n_free, nc * ns
         self.af = af
 
@@ -382,17 +410,54 @@ class StepLinearization:
         stats.residuals.append(res)
         return x
 
+    def _near_vjp(self, vbars):
+        """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near)."""
+        rel = self.rel
+        p_bar = np.zeros_like(self.colloc0)
+        set_bars = []
+        for (a_, b_, g_), vb in zip(self.sets, vbars):
+            pb, ab, bb, gb = segment_velocities_vjp(self.colloc0, a_, b_, g_, rel.core, rel.mirror, np.asarray(vb))
+            p_bar += pb
+            set_bars += [ab, bb, gb]
+        cb, gam_b, w0_b, g0_b = rel.near_sets_vjp(self.near_prim, tuple(jnp.asarray(z) for z in set_bars))
+        u_b = rel.geometry_vjp(self.u, self.c, (jnp.asarray(p_bar), cb))
+        return np.asarray(u_b), np.asarray(gam_b), np.asarray(w0_b), np.asarray(g0_b)
+
+    def _near_jvp(self, du, dgam, dw0, dg0):
+        """Tangents of (v_wing, v_near, w_near) from tangents of (u, gamma, w0, g0)."""
+        rel = self.rel
+        dcol, dcorn = rel.geometry_jvp(self.u, self.c, jnp.asarray(du))
+        dsets = [np.asarray(z) for z in rel.near_sets_eval(dcorn, jnp.asarray(dgam), jnp.asarray(dw0), jnp.asarray(dg0))]
+        dcol = np.asarray(dcol)
+        out = []
+        for k, (a_, b_, g_) in enumerate(self.sets):
+            _, vd = segment_velocities_jvp(self.colloc0, a_, b_, g_, rel.core, rel.mirror, dcol, dsets[3 * k],
+                                           dsets[3 * k + 1], dsets[3 * k + 2])
+            out.append(vd)
+        return out
+
     # -- reverse mode ---------------------------------------------------------------------
     def _matvec_T(self, z):
         lam_s, lam_a = self._split(z)
         cot_f = jnp.asarray(-(1.0 - self.af) * self._full(lam_s)[:, :3])
-        bu, bg = self.rel.chain_vjp_y(self.prim, self.c, jnp.asarray(lam_a), cot_f)
-        out_u = self.K.T @ lam_s + self.model.to_free(np.asarray(bu))
-        return np.concatenate([out_u, np.asarray(bg).ravel()])
+        bu, bg, *vbars = self.rel.chain_vjp_y(self.prim, self.c, jnp.asarray(lam_a), cot_f)
+        nu, ng, _, _ = self._near_vjp(vbars)
+        out_u = self.K.T @ lam_s + self.model.to_free(np.asarray(bu) + nu)
+        return np.concatenate([out_u, (np.asarray(bg) + ng).ravel()])
 
     def _precond_T(self, z):
         zs, za = self._split(z)
         return np.concatenate([self.K_lu.solve(zs, trans="T"), sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)])
+
+    def _chain_full_vjp(self, cot):
+        """Cotangents of every chain input, the near-field sums folded back into u, gamma, w0, g0."""
+        bars = dict(zip(CHAIN_INPUTS, (np.asarray(x) for x in self.rel.chain_vjp(self.prim, self.c, cot))))
+        nu, ng, nw0, ng0 = self._near_vjp([bars["v_wing"], bars["v_near"], bars["w_near"]])
+        bars["u"] = bars["u"] + nu
+        bars["gamma"] = bars["gamma"] + ng
+        bars["w0"] = bars["w0"] + nw0
+        bars["g0"] = bars["g0"] + ng0
+        return bars
 
     def advance_vjp(self, W_bar: np.ndarray, Gw_bar: np.ndarray):
         """Transpose of the wake advance: (W_i, Gw_i) cotangents -> (corners, gamma, W_{i-1}, Gw_{i-1}).
@@ -447,25 +512,31 @@ class StepLinearization:
             corners_bar = np.zeros_like(self.corners)
             gamma_bar = np.zeros((rel.nc, rel.ns))
             W_p_bar, Gw_p_bar = np.zeros((r, rel.ns + 1, 3)), np.zeros((r, rel.ns))
-        cot = (jnp.zeros(self.n_g), jnp.asarray(sbar["f"]), jnp.asarray(w["force"]), jnp.asarray(w["power"]),
-               jnp.asarray(corners_bar), jnp.asarray(sbar["v"]), jnp.asarray(sbar["a"]), jnp.asarray(w["SE"]),
-               jnp.asarray(w["KE"]), jnp.asarray(w["PD"]))
-        bars = [np.asarray(x) for x in rel.chain_vjp(self.prim, self.c, cot)]
-        b_u = self.model.to_free(np.asarray(sbar["u"]) + bars[0])
-        b_g = (np.asarray(sbar["gamma"]) + gamma_bar + bars[1]).ravel()
+        h_bar = np.zeros(self.model.n_elements)
+        u_q = np.zeros_like(sbar["u"])
+        v_bar = np.asarray(sbar["v"])
+        if w["SE"] or w["KE"] or w["PD"]:
+            qu, qv, qh = rel.quantities_vjp(self.u, self.v, self.h, self.c.omega_body,
+                                            (jnp.asarray(w["SE"]), jnp.asarray(w["KE"]), jnp.asarray(w["PD"])))
+            u_q, v_bar, h_bar = np.asarray(qu), v_bar + np.asarray(qv), h_bar + np.asarray(qh)
+        cot = (jnp.zeros(self.n_g), jnp.asarray(sbar["f"]), jnp.asarray(w["force"]), jnp.asarray(float(w["power"])),
+               jnp.asarray(corners_bar), jnp.asarray(v_bar), jnp.asarray(sbar["a"]))
+        bars = self._chain_full_vjp(cot)
+        b_u = self.model.to_free(np.asarray(sbar["u"]) + bars["u"] + u_q)
+        b_g = (np.asarray(sbar["gamma"]) + gamma_bar + bars["gamma"]).ravel()
         lam = self._gmres(self._matvec_T, self._precond_T, -np.concatenate([b_u, b_g]), stats)
         lam_s, lam_a = self._split(lam)
         lam6 = self._full(lam_s)
         cot2 = (jnp.asarray(lam_a), jnp.asarray(-(1.0 - self.af) * lam6[:, :3])) + tuple(
             jnp.zeros_like(c_) for c_ in cot[2:])
-        bars2 = [np.asarray(x) for x in rel.chain_vjp(self.prim, self.c, cot2)]
+        bars2 = self._chain_full_vjp(cot2)
         rb = [np.asarray(x) for x in rel.residual_vjp(self.res_prim, self.c, jnp.asarray(lam6))]
-        tot = {k: bars[j] + bars2[j] for j, k in enumerate(CHAIN_INPUTS)}
+        tot = {k: bars[k] + bars2[k] for k in CHAIN_INPUTS}
         out = {
             "u": tot["u_p"] + rb[1], "v": tot["v_p"] + rb[2], "a": tot["a_p"] + rb[3],
             "f": rb[6], "gamma": tot["gamma_p"],
         }
-        h_bar = tot["h"] + rb[4]
+        h_bar = h_bar + rb[4]
         if r:
             dW, dG = self._far_vjp(tot["v_far"], self.far)
             W_p_bar = W_p_bar + dW
@@ -482,16 +553,20 @@ class StepLinearization:
     def _matvec(self, z):
         du_f, dg = self._split(z)
         du = self._full(du_f)
-        dra, dfb = self.rel.chain_jvp_y(self.prim, self.c, jnp.asarray(du), jnp.asarray(dg.reshape(self.rel.nc, self.rel.ns)))
-        out_s = self.K @ du_f - (1.0 - self.af) * self.model.to_free(_pad6(np.asarray(dfb)))
-        return np.concatenate([out_s, np.asarray(dra)])
+        dg = dg.reshape(self.rel.nc, self.rel.ns)
+        vn = self._near_jvp(du, dg, np.zeros((self.rel.ns + 1, 3)), np.zeros(self.rel.ns))
+        tan = (jnp.asarray(du), jnp.asarray(dg)) + tuple(jnp.zeros_like(p) for p in self.prim[2:10]) + tuple(
+            jnp.asarray(x) for x in vn)
+        out = self.rel.chain_jvp(self.prim, self.c, tan)
+        out_s = self.K @ du_f - (1.0 - self.af) * self.model.to_free(_pad6(np.asarray(out[1])))
+        return np.concatenate([out_s, np.asarray(out[0])])
 
     def _precond(self, z):
         zs, za = self._split(z)
         return np.concatenate([self.K_lu.solve(zs), sla.lu_solve(self.C1_lu, za, check_finite=False)])
 
     def _far_jvp(self, W_dot, Gw_dot, mask):
-        r, ns = self.r, self.rel.ns
+        ns = self.rel.ns
         if not mask.any():
             return np.zeros_like(self.colloc0)
         grid_dot = np.concatenate([np.zeros((1, ns + 1, 3)), W_dot])
@@ -500,6 +575,12 @@ class StepLinearization:
         _, vd = segment_velocities_jvp(self.colloc0, self.wa[mask], self.wb[mask], self.wg[mask], self.rel.core,
                                        self.rel.mirror, np.zeros_like(self.colloc0), ad[mask], bd[mask], gd[mask])
         return vd
+
+    def _chain_full_jvp(self, tan_in):
+        """Chain output tangents for tangents of (u, gamma, prev..., w0, g0, v_far, w_far)."""
+        vn = self._near_jvp(tan_in[0], tan_in[1], tan_in[6], tan_in[7])
+        tan = tuple(jnp.asarray(z) for z in tan_in) + tuple(jnp.asarray(x) for x in vn)
+        return [np.asarray(x) for x in self.rel.chain_jvp(self.prim, self.c, tan)]
 
     def jvp(self, sdot: dict, h_dot: np.ndarray, stats: SolveStats) -> tuple[dict, dict]:
         """Direct method: tangents of s_{i-1} and h -> tangents of s_i and of the step's quantities."""
@@ -513,9 +594,8 @@ class StepLinearization:
             w0d, g0d = np.zeros((ns + 1, 3)), np.zeros(ns)
         zero_u = np.zeros_like(sdot["u"])
         zero_g = np.zeros((nc, ns))
-        tan0 = tuple(jnp.asarray(z) for z in (zero_u, zero_g, sdot["u"], sdot["v"], sdot["a"], sdot["gamma"], w0d, g0d,
-                                                vfd, wfd, h_dot))
-        out0 = [np.asarray(x) for x in rel.chain_jvp(self.prim, self.c, tan0)]
+        tan0 = [zero_u, zero_g, sdot["u"], sdot["v"], sdot["a"], sdot["gamma"], w0d, g0d, vfd, wfd]
+        out0 = self._chain_full_jvp(tan0)
         rs0 = np.asarray(rel.residual_jvp(self.res_prim, self.c, tuple(
             jnp.asarray(z) for z in (zero_u, sdot["u"], sdot["v"], sdot["a"], h_dot, out0[1], sdot["f"]))))
         rhs = -np.concatenate([self.model.to_free(rs0), out0[0]])
@@ -523,9 +603,9 @@ class StepLinearization:
         du_f, dg = self._split(y)
         du = self._full(du_f)
         dg = dg.reshape(nc, ns)
-        tan = (jnp.asarray(du), jnp.asarray(dg)) + tan0[2:]
-        out = [np.asarray(x) for x in rel.chain_jvp(self.prim, self.c, tan)]
-        d = dict(zip(CHAIN_OUTPUTS, out))
+        d = dict(zip(CHAIN_OUTPUTS, self._chain_full_jvp([du, dg] + tan0[2:])))
+        qd = rel.quantities_jvp(self.u, self.v, self.h, self.c.omega_body, jnp.asarray(du), jnp.asarray(d["v"]),
+                                jnp.asarray(h_dot))
         # wake advance
         grid_dot = np.concatenate([d["corners"][-1][None], sdot["W"]], axis=0)
         n_loc = self.n_loc
@@ -542,8 +622,8 @@ class StepLinearization:
         W_dot[:n_loc] += rel.dt * vel_dot.reshape(n_loc, ns + 1, 3)
         Gw_dot = np.concatenate([dg[-1][None], sdot["Gw"]], axis=0)
         state = {"u": du, "v": d["v"], "a": d["a"], "f": d["f"], "gamma": dg, "W": W_dot, "Gw": Gw_dot}
-        q = {"force": d["force"], "power": float(d["power"]), "SE": float(d["SE"]), "KE": float(d["KE"]),
-             "PD": float(d["PD"])}
+        q = {"force": d["force"], "power": float(d["power"]), "SE": float(qd[0]), "KE": float(qd[1]),
+             "PD": float(qd[2])}
         return state, q
 
 
