@@ -1,4 +1,4 @@
-"""Command line: ``flapshell simulate | verify``.
+"""Command line: ``flapshell simulate | gradient | optimize | reproduce | verify``.
 
 Every command takes the same config object as the Python API; bad input (an unknown case,
 a config key that does not exist, a value out of range) is reported as one line naming the
@@ -81,6 +81,32 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_gradient(args: argparse.Namespace) -> int:
+    cfg = build_config(args)
+    from flapshell import runs
+    from flapshell.mesh import wing_mesh
+
+    thickness = None
+    if args.thickness:
+        try:
+            thickness = runs.read_thickness(args.thickness, wing_mesh(cfg.wing).n_elements)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    functions = tuple(args.function) if args.function else ("CT", "CP", "eta", "mass")
+    summary = runs.run_gradient(cfg, out=Path(args.out), functions=functions, thickness=thickness,
+                                check_fd=args.check_fd, progress=not args.quiet)
+    for k, v in summary["values"].items():
+        print(f"{k:>14}: {v:.6g}")
+    print(f"{'forward':>14}: {summary['forward_time_s']:.1f} s, adjoint {summary['adjoint_time_s']:.1f} s "
+          f"({summary['linear_solve']['iterations_mean']:.1f} GMRES iterations per step and function)")
+    for row in summary.get("finite_difference_check", {}).get("directions", []):
+        errs = ", ".join(f"{f} {row[f]['relative_error']:.1e}" for f in functions)
+        print(f"{'FD check':>14}: direction {row['direction']}: relative error {errs}")
+    print(f"results written to {args.out}")
+    return 0
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
     from flapshell.verification.records import records_table
     from flapshell.verification.suite import run_suite
@@ -111,6 +137,24 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="results/run", help="results folder (default results/run)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
+
+    g = sub.add_parser("gradient", help="adjoint design gradients of CT, CP, eta, mass w.r.t. element thickness")
+    g.add_argument("--case", type=int, choices=(1, 2, 3, 4), help="clamped-boundary case (paper section 5)")
+    g.add_argument("--function", action="append", choices=("CT", "CP", "CL", "eta", "mass"),
+                   help="function to differentiate (repeatable; default CT, CP, eta, mass)")
+    g.add_argument("--thickness", help="element thicknesses (m): CSV or NPY, one value per element")
+    g.add_argument("--check-fd", type=int, default=0, metavar="K",
+                   help="also compare with central finite differences along K random directions (2K more runs)")
+    g.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
+    g.add_argument("--cycles", type=_positive_int("--cycles"), help="number of flapping cycles")
+    g.add_argument("--steps-per-cycle", type=_positive_int("--steps-per-cycle"), help="time steps per cycle")
+    g.add_argument("--out", default="results/gradient", help="results folder (default results/gradient)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=cmd_gradient)
+
+    from flapshell.optimize.commands import add_parsers
+
+    add_parsers(sub)
 
     v = sub.add_parser("verify", help="run the verification cases and write verification.json")
     v.add_argument("--quick", action="store_true", help="coarse meshes and few steps (about a minute)")

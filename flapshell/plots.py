@@ -149,3 +149,32 @@ def plot_power_parts(t_over_T: np.ndarray, parts: dict[str, np.ndarray], path: s
     if title:
         ax.set_title(title)
     _save(fig, path)
+
+
+def plot_gradient_maps(mesh, gradients: dict[str, np.ndarray], path: str | Path, clamped=None, title: str = "") -> None:
+    """Element-wise design gradients on the wing planform (paper Fig. 7), one panel per function.
+
+    mesh : :class:`flapshell.mesh.WingMesh`; gradients : name -> (n_el,) derivative per mm of
+    thickness. Each panel has its own symmetric (diverging) colour scale, so the sign pattern
+    reads as in the paper; span runs to the right from the root, the leading edge at the top.
+    """
+    n = max(len(gradients), 1)
+    fig = Figure(figsize=(5.0 * n + 0.8, 3.4))
+    axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
+    x, y = mesh.nodes[:, 0] * 1e3, mesh.nodes[:, 1] * 1e3
+    for ax, (name, g) in zip(axes, gradients.items()):
+        g = np.asarray(g, dtype=float)
+        lim = float(np.max(np.abs(g))) or 1.0
+        pc = ax.tripcolor(y, x, mesh.triangles, facecolors=g, vmin=-lim, vmax=lim, cmap="RdBu_r",
+                          edgecolors="0.4", linewidth=0.15)
+        if clamped is not None and len(clamped):
+            ax.plot(y[clamped], x[clamped], "ks", ms=3)
+        ax.set_aspect("equal")
+        ax.invert_yaxis()
+        ax.set_xlabel("span y (mm)")
+        ax.set_ylabel("chord x (mm)")
+        ax.set_title(f"d {name} / d x (per mm)", fontsize=9)
+        fig.colorbar(pc, ax=ax, shrink=0.8)
+    if title:
+        fig.suptitle(title)
+    _save(fig, path)

@@ -16,7 +16,7 @@ import numpy as np
 
 from flapshell import __version__, enable_x64
 from flapshell.aero.march import AeroHistory, aero_params, coefficients, flapping_motion, last_cycle_average, march
-from flapshell.config import Config
+from flapshell.config import Config, ConfigError
 from flapshell.io import results_folder, write_fields, write_history, write_summary
 from flapshell.kinematics import beta
 
@@ -285,3 +285,87 @@ def _te_corners(P: np.ndarray) -> np.ndarray:
     from flapshell.aero.lattice import ring_corners
 
     return ring_corners(P)[-1]
+
+
+def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "CP", "eta", "mass"), thickness=None,
+                 check_fd: int = 0, fd_step: float = 1e-3, seed: int = 0, progress: bool = False) -> dict[str, Any]:
+    """Values and adjoint design gradients of ``functions`` for ``thickness`` (paper section 3, Fig. 7).
+
+    Writes (atomically) ``gradient.csv`` (element, centroid x and y in m, d function / d
+    thickness per m for each function), ``summary.json`` (function values, wall times of the
+    forward run and of the adjoint, linear-solve iterations; with ``check_fd = K`` the
+    comparison with central finite differences along K seeded random directions d,
+    |d_e| ~ 1e-4 m, thickness +/- fd_step d) and ``gradient_maps.png`` (Fig. 7 style, per mm).
+    Returns the summary.
+    """
+    from flapshell.mesh import clamped_nodes, wing_mesh
+    from flapshell.plots import plot_gradient_maps
+    from flapshell.sensitivity import FUNCTIONS, evaluate
+    from flapshell.sensitivity.adjoint import check_gradient_config
+
+    enable_x64()
+    functions = tuple(functions)
+    bad = [f for f in functions if f not in FUNCTIONS]
+    if bad:
+        raise ConfigError(f"--function {bad[0]!r} is not one of {FUNCTIONS}")
+    if check_fd < 0:
+        raise ConfigError(f"check_fd = {check_fd} must be >= 0")
+    check_gradient_config(cfg)
+    mesh = wing_mesh(cfg.wing)
+    h = np.full(mesh.n_elements, cfg.material.thickness) if thickness is None else np.asarray(thickness, float)
+    bar = _progress(cfg.time.n_steps, progress, "adjoint")
+    cb = None if bar is None else (lambda stage, i: bar.update(1))
+    ev = evaluate(cfg, h, functions=functions, progress=cb)
+    if bar is not None:
+        bar.close()
+    rep = ev.report
+    summary: dict[str, Any] = {
+        "kind": "gradient",
+        "case": cfg.case,
+        "values": ev.values,
+        "functions": list(functions),
+        "forward_time_s": ev.forward_time,
+        "adjoint_time_s": ev.adjoint_time,
+        "adjoint_over_forward": ev.adjoint_time / ev.forward_time if ev.forward_time else float("nan"),
+        "linear_solve": {"method": "GMRES, K_eff / C1 block-diagonal preconditioner", "relative_tolerance": 1e-10,
+                         "iterations_mean": rep.mean_iterations, "iterations_max": rep.max_iterations,
+                         "relative_residual_max": rep.max_residual},
+        "n_elements": mesh.n_elements,
+        "gradient_units": "d function / d element thickness, per m (maps: per mm)",
+        "version": __version__,
+        "config": cfg.to_dict(),
+    }
+    if check_fd:
+        rng = np.random.default_rng(seed)
+        checks = []
+        for k in range(check_fd):
+            d = 1e-4 * rng.standard_normal(mesh.n_elements)
+            vp = evaluate(cfg, h + fd_step * d, functions=()).values
+            vm = evaluate(cfg, h - fd_step * d, functions=()).values
+            row = {"direction": k, "seed": seed, "step": fd_step}
+            for f in functions:
+                adj = float(ev.gradients[f] @ d)
+                fd = (vp[f] - vm[f]) / (2.0 * fd_step)
+                row[f] = {"adjoint": adj, "finite_difference": fd,
+                          "relative_error": abs(adj - fd) / abs(fd) if fd else float("nan")}
+            checks.append(row)
+        summary["finite_difference_check"] = {
+            "directions": checks,
+            "description": f"central differences of the full coupled run along {check_fd} seeded random "
+                           f"directions d (|d_e| ~ 1e-4 m), thickness +/- {fd_step:g} d",
+        }
+    if out is not None:
+        cent = mesh.element_centroids()
+        with results_folder(out) as tmp:
+            write_summary(tmp, summary)
+            header = "element,x_m,y_m," + ",".join(f"d{f}_dh_per_m" for f in functions)
+            cols = [np.arange(mesh.n_elements), cent[:, 0], cent[:, 1]] + [ev.gradients[f] for f in functions]
+            np.savetxt(tmp / "gradient.csv", np.column_stack(cols), delimiter=",", header=header, comments="",
+                       fmt=["%d", "%.6e", "%.6e"] + ["%.10e"] * len(functions))
+            plot_gradient_maps(mesh, {f: ev.gradients[f] * 1e-3 for f in functions if f != "mass"} or
+                               {"mass": ev.gradients["mass"] * 1e-3}, tmp / "gradient_maps.png",
+                               clamped=clamped_nodes(mesh, cfg.case),
+                               title=f"Design gradients, case {cfg.case}, thickness "
+                                     f"{h.min() * 1e3:.3g}-{h.max() * 1e3:.3g} mm")
+    summary["gradients"] = ev.gradients
+    return summary

@@ -59,13 +59,12 @@ from flapshell.aero.biot_savart import (
 from flapshell.aero.lattice import (
     collocation_points,
     ring_corners,
-    incidence_matrix,
     lattice_segments,
     n_spanwise_segments,
     panel_geometry,
     segment_strengths,
 )
-from flapshell.aero.uvlm import pressure_method_loads
+from flapshell.aero.uvlm import _incidence, pressure_method_loads
 from flapshell.kinematics import beta, beta_dot, rotation_x
 from flapshell.structure import assembly as asm
 from flapshell.structure import solvers
@@ -348,31 +347,31 @@ class StepLinearization:
                     grad[:, :, k] = dv
                 val[:] = vv
         self.colloc0 = colloc0
-        self.c = StepConstants(jnp.asarray(R), jnp.asarray(om_in), jnp.asarray(frame.rates(t)[0]), jnp.asarray(colloc0),
-                               jnp.asarray(grad_v), jnp.asarray(grad_w), jnp.asarray(om_f), jnp.asarray(omd_f))
+        self.c = StepConstants(np.asarray(R), np.asarray(om_in), np.asarray(frame.rates(t)[0]), np.asarray(colloc0),
+                               np.asarray(grad_v), np.asarray(grad_w), np.asarray(om_f), np.asarray(omd_f))
         if r >= 1:
             w0, g0 = wake.nodes[0], wake.strengths[0]
         else:  # no wake yet: zero-strength placeholders (their cotangents are discarded)
             w0, g0 = geom.corners[-1] + np.array([1.0, 0.0, 0.0]) * rel.dt, np.zeros(ns)
         # near-field segment sets and their velocities at the collocation points
-        self.near_prim = tuple(jnp.asarray(z) for z in (geom.corners, s.gamma, w0, g0))
+        self.near_prim = tuple(np.asarray(z) for z in (geom.corners, s.gamma, w0, g0))
         sets = [np.asarray(z) for z in rel.near_sets_eval(*self.near_prim)]
         self.sets = [tuple(sets[3 * k:3 * k + 3]) for k in range(3)]
         v_near = [segment_velocities(colloc0, a_, b_, g_, core, mirror) for a_, b_, g_ in self.sets]
-        self.prim = tuple(jnp.asarray(z) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0, g0,
+        self.prim = tuple(np.asarray(z) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0, g0,
                                                    v_far, w_far, *v_near))
-        self.h = jnp.asarray(h)
-        self.u, self.v = jnp.asarray(s.u), jnp.asarray(s.v)
-        self.res_prim = tuple(jnp.asarray(z) for z in (s.u, sp_.u, sp_.v, sp_.a, h, s.loads_body, sp_.loads_body))
+        self.h = np.asarray(h)
+        self.u, self.v = np.asarray(s.u), np.asarray(s.v)
+        self.res_prim = tuple(np.asarray(z) for z in (s.u, sp_.u, sp_.v, sp_.a, h, s.loads_body, sp_.loads_body))
         # factorizations: structural Newton matrix dR_s/du (loads fixed) and the wing influence C1
         coef = jnp.array([*rel.gp, rel.dt, model.damping_alpha])
-        kt_e = solvers._dynamic_kernel_jit(model.data, model.tri_jax, jnp.asarray(s.u), jnp.asarray(sp_.u),
-                                           jnp.asarray(sp_.v), jnp.asarray(sp_.a), jnp.asarray(h), coef,
-                                           jnp.asarray(om_f), jnp.asarray(omd_f), rel.offset)
+        kt_e = solvers._dynamic_kernel_jit(model.data, model.tri_jax, np.asarray(s.u), np.asarray(sp_.u),
+                                           np.asarray(sp_.v), np.asarray(sp_.a), np.asarray(h), coef,
+                                           np.asarray(om_f), np.asarray(omd_f), rel.offset)
         self.K = model.pattern.assemble(kt_e).tocsc()
         self.K_lu = spla.splu(self.K)
         a_w, b_w = self.sets[0][0], self.sets[0][1]
-        C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ incidence_matrix(nc, ns)
+        C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ _incidence(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)
         self.a_w, self.b_w, self.g_wing = a_w, b_w, self.sets[0][2]
         self.n_loc = min(cfg.aero.n_free_wake + 1, r + 1)
@@ -386,7 +385,7 @@ class StepLinearization:
     def _full(self, x_free):
         return self.model.to_full(x_free)
 
-    def _gmres(self, matvec, precond, rhs, stats: SolveStats):
+    def _gmres(self, matvec, precond, rhs, stats: SolveStats, x0=None):
         n = rhs.size
         A = spla.LinearOperator((n, n), matvec=matvec, dtype=float)
         M = spla.LinearOperator((n, n), matvec=precond, dtype=float)
@@ -400,7 +399,7 @@ class StepLinearization:
         def cb(_):
             count[0] += 1
 
-        x, info = spla.gmres(A, rhs, rtol=self.tol, atol=0.0, restart=40, maxiter=3, M=M, callback=cb,
+        x, info = spla.gmres(A, rhs, x0=x0, rtol=self.tol, atol=0.0, restart=40, maxiter=3, M=M, callback=cb,
                              callback_type="pr_norm")
         res = float(np.linalg.norm(matvec(x) - rhs)) / norm_b
         if info != 0 and res > 10 * self.tol:
@@ -419,15 +418,15 @@ class StepLinearization:
             pb, ab, bb, gb = segment_velocities_vjp(self.colloc0, a_, b_, g_, rel.core, rel.mirror, np.asarray(vb))
             p_bar += pb
             set_bars += [ab, bb, gb]
-        cb, gam_b, w0_b, g0_b = rel.near_sets_vjp(self.near_prim, tuple(jnp.asarray(z) for z in set_bars))
-        u_b = rel.geometry_vjp(self.u, self.c, (jnp.asarray(p_bar), cb))
+        cb, gam_b, w0_b, g0_b = rel.near_sets_vjp(self.near_prim, tuple(np.asarray(z) for z in set_bars))
+        u_b = rel.geometry_vjp(self.u, self.c, (np.asarray(p_bar), cb))
         return np.asarray(u_b), np.asarray(gam_b), np.asarray(w0_b), np.asarray(g0_b)
 
     def _near_jvp(self, du, dgam, dw0, dg0):
         """Tangents of (v_wing, v_near, w_near) from tangents of (u, gamma, w0, g0)."""
         rel = self.rel
-        dcol, dcorn = rel.geometry_jvp(self.u, self.c, jnp.asarray(du))
-        dsets = [np.asarray(z) for z in rel.near_sets_eval(dcorn, jnp.asarray(dgam), jnp.asarray(dw0), jnp.asarray(dg0))]
+        dcol, dcorn = rel.geometry_jvp(self.u, self.c, np.asarray(du))
+        dsets = [np.asarray(z) for z in rel.near_sets_eval(dcorn, np.asarray(dgam), np.asarray(dw0), np.asarray(dg0))]
         dcol = np.asarray(dcol)
         out = []
         for k, (a_, b_, g_) in enumerate(self.sets):
@@ -439,8 +438,8 @@ class StepLinearization:
     # -- reverse mode ---------------------------------------------------------------------
     def _matvec_T(self, z):
         lam_s, lam_a = self._split(z)
-        cot_f = jnp.asarray(-(1.0 - self.af) * self._full(lam_s)[:, :3])
-        bu, bg, *vbars = self.rel.chain_vjp_y(self.prim, self.c, jnp.asarray(lam_a), cot_f)
+        cot_f = np.asarray(-(1.0 - self.af) * self._full(lam_s)[:, :3])
+        bu, bg, *vbars = self.rel.chain_vjp_y(self.prim, self.c, np.asarray(lam_a), cot_f)
         nu, ng, _, _ = self._near_vjp(vbars)
         out_u = self.K.T @ lam_s + self.model.to_free(np.asarray(bu) + nu)
         return np.concatenate([out_u, (np.asarray(bg) + ng).ravel()])
@@ -517,20 +516,21 @@ class StepLinearization:
         v_bar = np.asarray(sbar["v"])
         if w["SE"] or w["KE"] or w["PD"]:
             qu, qv, qh = rel.quantities_vjp(self.u, self.v, self.h, self.c.omega_body,
-                                            (jnp.asarray(w["SE"]), jnp.asarray(w["KE"]), jnp.asarray(w["PD"])))
+                                            (np.asarray(w["SE"]), np.asarray(w["KE"]), np.asarray(w["PD"])))
             u_q, v_bar, h_bar = np.asarray(qu), v_bar + np.asarray(qv), h_bar + np.asarray(qh)
-        cot = (jnp.zeros(self.n_g), jnp.asarray(sbar["f"]), jnp.asarray(w["force"]), jnp.asarray(float(w["power"])),
-               jnp.asarray(corners_bar), jnp.asarray(v_bar), jnp.asarray(sbar["a"]))
+        cot = (np.zeros(self.n_g), np.asarray(sbar["f"]), np.asarray(w["force"]), np.asarray(float(w["power"])),
+               np.asarray(corners_bar), np.asarray(v_bar), np.asarray(sbar["a"]))
         bars = self._chain_full_vjp(cot)
         b_u = self.model.to_free(np.asarray(sbar["u"]) + bars["u"] + u_q)
         b_g = (np.asarray(sbar["gamma"]) + gamma_bar + bars["gamma"]).ravel()
-        lam = self._gmres(self._matvec_T, self._precond_T, -np.concatenate([b_u, b_g]), stats)
+        # the previous (later) step's multipliers start GMRES: they change little from step to step
+        lam = self._gmres(self._matvec_T, self._precond_T, -np.concatenate([b_u, b_g]), stats, x0=sbar.get("lam"))
         lam_s, lam_a = self._split(lam)
         lam6 = self._full(lam_s)
-        cot2 = (jnp.asarray(lam_a), jnp.asarray(-(1.0 - self.af) * lam6[:, :3])) + tuple(
-            jnp.zeros_like(c_) for c_ in cot[2:])
+        cot2 = (np.asarray(lam_a), np.asarray(-(1.0 - self.af) * lam6[:, :3])) + tuple(
+            np.zeros_like(c_) for c_ in cot[2:])
         bars2 = self._chain_full_vjp(cot2)
-        rb = [np.asarray(x) for x in rel.residual_vjp(self.res_prim, self.c, jnp.asarray(lam6))]
+        rb = [np.asarray(x) for x in rel.residual_vjp(self.res_prim, self.c, np.asarray(lam6))]
         tot = {k: bars[k] + bars2[k] for k in CHAIN_INPUTS}
         out = {
             "u": tot["u_p"] + rb[1], "v": tot["v_p"] + rb[2], "a": tot["a_p"] + rb[3],
@@ -547,6 +547,7 @@ class StepLinearization:
             W_p_bar[0] += tot["w0"]
             Gw_p_bar[0] += tot["g0"]
         out["W"], out["Gw"] = W_p_bar, Gw_p_bar
+        out["lam"] = lam
         return out, h_bar
 
     # -- forward mode (direct method) -----------------------------------------------------
@@ -555,8 +556,8 @@ class StepLinearization:
         du = self._full(du_f)
         dg = dg.reshape(self.rel.nc, self.rel.ns)
         vn = self._near_jvp(du, dg, np.zeros((self.rel.ns + 1, 3)), np.zeros(self.rel.ns))
-        tan = (jnp.asarray(du), jnp.asarray(dg)) + tuple(jnp.zeros_like(p) for p in self.prim[2:10]) + tuple(
-            jnp.asarray(x) for x in vn)
+        tan = (np.asarray(du), np.asarray(dg)) + tuple(np.zeros_like(p) for p in self.prim[2:10]) + tuple(
+            np.asarray(x) for x in vn)
         out = self.rel.chain_jvp(self.prim, self.c, tan)
         out_s = self.K @ du_f - (1.0 - self.af) * self.model.to_free(_pad6(np.asarray(out[1])))
         return np.concatenate([out_s, np.asarray(out[0])])
@@ -579,7 +580,7 @@ class StepLinearization:
     def _chain_full_jvp(self, tan_in):
         """Chain output tangents for tangents of (u, gamma, prev..., w0, g0, v_far, w_far)."""
         vn = self._near_jvp(tan_in[0], tan_in[1], tan_in[6], tan_in[7])
-        tan = tuple(jnp.asarray(z) for z in tan_in) + tuple(jnp.asarray(x) for x in vn)
+        tan = tuple(np.asarray(z) for z in tan_in) + tuple(np.asarray(x) for x in vn)
         return [np.asarray(x) for x in self.rel.chain_jvp(self.prim, self.c, tan)]
 
     def jvp(self, sdot: dict, h_dot: np.ndarray, stats: SolveStats) -> tuple[dict, dict]:
@@ -597,15 +598,15 @@ class StepLinearization:
         tan0 = [zero_u, zero_g, sdot["u"], sdot["v"], sdot["a"], sdot["gamma"], w0d, g0d, vfd, wfd]
         out0 = self._chain_full_jvp(tan0)
         rs0 = np.asarray(rel.residual_jvp(self.res_prim, self.c, tuple(
-            jnp.asarray(z) for z in (zero_u, sdot["u"], sdot["v"], sdot["a"], h_dot, out0[1], sdot["f"]))))
+            np.asarray(z) for z in (zero_u, sdot["u"], sdot["v"], sdot["a"], h_dot, out0[1], sdot["f"]))))
         rhs = -np.concatenate([self.model.to_free(rs0), out0[0]])
         y = self._gmres(self._matvec, self._precond, rhs, stats)
         du_f, dg = self._split(y)
         du = self._full(du_f)
         dg = dg.reshape(nc, ns)
         d = dict(zip(CHAIN_OUTPUTS, self._chain_full_jvp([du, dg] + tan0[2:])))
-        qd = rel.quantities_jvp(self.u, self.v, self.h, self.c.omega_body, jnp.asarray(du), jnp.asarray(d["v"]),
-                                jnp.asarray(h_dot))
+        qd = rel.quantities_jvp(self.u, self.v, self.h, self.c.omega_body, np.asarray(du), np.asarray(d["v"]),
+                                np.asarray(h_dot))
         # wake advance
         grid_dot = np.concatenate([d["corners"][-1][None], sdot["W"]], axis=0)
         n_loc = self.n_loc

@@ -1,0 +1,36 @@
+"""`flapshell gradient`: results folder, CSV layout, summary with the finite-difference check."""
+
+import json
+
+import numpy as np
+
+from flapshell.cli import main
+
+from .conftest import coarse_config
+
+
+def test_gradient_command_writes_folder(tmp_path):
+    cfg_file = tmp_path / "coarse.toml"
+    cfg_file.write_text(coarse_config().to_toml())
+    out = tmp_path / "grad"
+    rc = main(["gradient", "--config", str(cfg_file), "--function", "CT", "--function", "mass", "--check-fd", "1",
+               "--out", str(out), "--quiet"])
+    assert rc == 0
+    data = np.loadtxt(out / "gradient.csv", delimiter=",", skiprows=1)
+    assert data.shape == (16, 5)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["functions"] == ["CT", "mass"]
+    row = summary["finite_difference_check"]["directions"][0]
+    assert row["CT"]["relative_error"] < 1e-5
+    assert row["mass"]["relative_error"] < 1e-8
+    assert (out / "gradient_maps.png").stat().st_size > 0
+    assert np.all(np.isfinite(data))
+
+
+def test_gradient_command_bad_input(tmp_path, capsys):
+    cfg_file = tmp_path / "kj.toml"
+    cfg_file.write_text(coarse_config().to_toml().replace('force_method = "pressure"', 'force_method = "kutta-joukowski"'))
+    rc = main(["gradient", "--config", str(cfg_file), "--out", str(tmp_path / "g"), "--quiet"])
+    assert rc == 2
+    assert "force_method" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
