@@ -468,6 +468,82 @@ def _velocities_vjp_kernel(points, a, b, gamma, eps2, mirror, v_bar, n_chunks, p
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
+def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, points_bar, seg_bar):
+    # As _velocities_vjp_kernel, for k velocity fields over subsets ("sets") of one segment list:
+    # v_k(p) = sum_{s in set k} gamma_s u(p, a_s, b_s), cotangents v_bar[k]. The pair (p, s) gets
+    # the cotangent w = sum_k member[k, s] v_bar[k, p]: one pass over the union of the sets.
+    n_p = points.shape[0]
+    n_s = a.shape[0]
+    n_k = v_bar.shape[0]
+    n_img = 2 if mirror else 1
+    for c in nb.prange(n_chunks):
+        i0 = (c * n_p) // n_chunks
+        m = ((c + 1) * n_p) // n_chunks - i0
+        x = np.empty((3, m))
+        vb = np.empty((3 * n_k, m))
+        w = np.empty((3, m))
+        q = np.zeros((3, m))
+        for j in range(m):
+            for k in range(3):
+                x[k, j] = points[i0 + j, k]
+            for kk in range(n_k):
+                for k in range(3):
+                    vb[3 * kk + k, j] = v_bar[kk, i0 + j, k]
+        for s in range(n_s):
+            for j in range(m):
+                w[0, j] = 0.0
+                w[1, j] = 0.0
+                w[2, j] = 0.0
+            for kk in range(n_k):
+                mk = member[kk, s]
+                if mk != 0.0:
+                    for j in range(m):
+                        w[0, j] += mk * vb[3 * kk, j]
+                        w[1, j] += mk * vb[3 * kk + 1, j]
+                        w[2, j] += mk * vb[3 * kk + 2, j]
+            g = gamma[s] / FOUR_PI
+            sg = 0.0
+            for img in range(n_img):
+                sy = 1.0 - 2.0 * img
+                if img == 0:
+                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
+                else:
+                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
+                sax = 0.0
+                say = 0.0
+                saz = 0.0
+                sbx = 0.0
+                sby = 0.0
+                sbz = 0.0
+                for j in range(m):
+                    wx, wy, wz = w[0, j], w[1, j], w[2, j]
+                    (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
+                     gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
+                                                wx, wy, wz, eps2)
+                    sg += wx * ux + wy * uy + wz * uz
+                    sax += gax
+                    say += gay
+                    saz += gaz
+                    sbx += gbx
+                    sby += gby
+                    sbz += gbz
+                    q[0, j] += g * gpx
+                    q[1, j] += g * gpy
+                    q[2, j] += g * gpz
+                o = 3 * img
+                seg_bar[c, s, o] += g * sax
+                seg_bar[c, s, o + 1] += g * sy * say
+                seg_bar[c, s, o + 2] += g * saz
+                seg_bar[c, s, 3 - o] += g * sbx
+                seg_bar[c, s, 4 - o] += g * sy * sby
+                seg_bar[c, s, 5 - o] += g * sbz
+            seg_bar[c, s, 6] = sg / FOUR_PI
+        for j in range(m):
+            for k in range(3):
+                points_bar[i0 + j, k] = q[k, j]
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
 def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n_chunks,
                                  points_bar, normals_bar, seg_bar):
     # Same block structure as _velocities_vjp_kernel; seg_bar[chunk] is (n_seg, 6: a_bar, b_bar)
@@ -625,6 +701,36 @@ def segment_velocities_vjp(points, a, b, gamma, core: float, mirror: bool,
     _velocities_vjp_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), v_bar, n_chunks,
                            points_bar, seg_bar)
     seg = seg_bar.sum(axis=0)  # (n_seg, 7)
+    return points_bar, np.ascontiguousarray(seg[:, 0:3]), np.ascontiguousarray(seg[:, 3:6]), seg[:, 6].copy()
+
+
+def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, v_bar, member
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Reverse-mode product of k velocity fields induced by subsets of one segment list.
+
+    ``v_k(p) = sum_{s in set k} gamma_s u(p, a_s, b_s)`` with ``member[k, s]`` the (0/1, or
+    any) weight of segment s in set k, cotangents ``v_bar[k]``: the sum over k of
+    :func:`segment_velocities_vjp` of each set, in one pass over the segments (the pair
+    cotangent is ``sum_k member[k, s] v_bar[k, p]``). Shapes: points (n_points, 3), a, b
+    (n_seg, 3), gamma (n_seg,), v_bar (k, n_points, 3), member (k, n_seg). Returns as
+    :func:`segment_velocities_vjp`.
+    """
+    points = _as_points(points, "points")
+    a, b = _as_points(a, "a"), _as_points(b, "b")
+    n_p, n_s = points.shape[0], a.shape[0]
+    gamma = _as_shape(gamma, (n_s,), "gamma")
+    v_bar = np.ascontiguousarray(v_bar, dtype=np.float64)
+    n_k = v_bar.shape[0]
+    v_bar = _as_shape(v_bar, (n_k, n_p, 3), "v_bar")
+    member = _as_shape(member, (n_k, n_s), "member")
+    points_bar = np.zeros((n_p, 3))
+    if not (n_s and n_p):
+        return points_bar, np.zeros((n_s, 3)), np.zeros((n_s, 3)), np.zeros(n_s)
+    n_chunks = _n_chunks(n_p)
+    seg_bar = np.zeros((n_chunks, n_s, 7))
+    _velocities_vjp_sets_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), v_bar, member, n_chunks,
+                                points_bar, seg_bar)
+    seg = seg_bar.sum(axis=0)
     return points_bar, np.ascontiguousarray(seg[:, 0:3]), np.ascontiguousarray(seg[:, 3:6]), seg[:, 6].copy()
 
 

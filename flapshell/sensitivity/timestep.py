@@ -55,6 +55,7 @@ from flapshell.aero.biot_savart import (
     segment_velocities,
     segment_velocities_jvp,
     segment_velocities_vjp,
+    segment_velocities_vjp_sets,
 )
 from flapshell.aero.lattice import (
     collocation_points,
@@ -374,6 +375,16 @@ class StepLinearization:
         C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ _incidence(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)
         self.a_w, self.b_w, self.g_wing = a_w, b_w, self.sets[0][2]
+        # union of the wing and near sets, with the membership of the three sets (for _near_vjp)
+        self.union = tuple(np.concatenate([self.sets[0][k], self.sets[1][k]]) for k in range(3))
+        n_w, n_n = a_w.shape[0], self.sets[1][0].shape[0]
+        n_sp = n_spanwise_segments(nc, ns)
+        member = np.zeros((3, n_w + n_n))
+        member[0, :n_w] = 1.0
+        member[1, n_w:] = 1.0
+        member[2, n_sp:n_w] = 1.0
+        member[2, n_w + ns:] = 1.0
+        self.member = member
         self.n_loc = min(cfg.aero.n_free_wake + 1, r + 1)
         self.n_free, self.n_g = model.n_free, nc * ns
         self.af = af
@@ -410,16 +421,20 @@ class StepLinearization:
         return x
 
     def _near_vjp(self, vbars):
-        """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near)."""
+        """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near).
+
+        The streamwise set is made of segments of the other two (same end points and
+        strengths), so one compiled pass over the union (wing + near) with per-set cotangents
+        gives every partial: the streamwise cotangents land on the union's segments.
+        """
         rel = self.rel
-        p_bar = np.zeros_like(self.colloc0)
-        set_bars = []
-        for (a_, b_, g_), vb in zip(self.sets, vbars):
-            pb, ab, bb, gb = segment_velocities_vjp(self.colloc0, a_, b_, g_, rel.core, rel.mirror, np.asarray(vb))
-            p_bar += pb
-            set_bars += [ab, bb, gb]
-        cb, gam_b, w0_b, g0_b = rel.near_sets_vjp(self.near_prim, tuple(np.asarray(z) for z in set_bars))
-        u_b = rel.geometry_vjp(self.u, self.c, (np.asarray(p_bar), cb))
+        p_bar, ab, bb, gb = segment_velocities_vjp_sets(self.colloc0, self.union[0], self.union[1], self.union[2],
+                                                        rel.core, rel.mirror, np.stack(vbars), self.member)
+        n_w = self.a_w.shape[0]
+        zeros = [np.zeros_like(x) for x in self.sets[2]]
+        set_bars = (ab[:n_w], bb[:n_w], gb[:n_w], ab[n_w:], bb[n_w:], gb[n_w:], *zeros)
+        cb, gam_b, w0_b, g0_b = rel.near_sets_vjp(self.near_prim, set_bars)
+        u_b = rel.geometry_vjp(self.u, self.c, (p_bar, cb))
         return np.asarray(u_b), np.asarray(gam_b), np.asarray(w0_b), np.asarray(g0_b)
 
     def _near_jvp(self, du, dgam, dw0, dg0):

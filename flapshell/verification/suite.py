@@ -15,7 +15,7 @@ from flapshell.verification.records import Record, records_table
 log = logging.getLogger(__name__)
 
 # Modules of flapshell.verification that provide ``cases(quick: bool) -> list[Record]``.
-CAPABILITIES = ("aero", "structure", "coupling")
+CAPABILITIES = ("aero", "structure", "coupling", "sensitivity")
 
 
 def run_suite(quick: bool = True, out: Path | None = None, progress=None) -> list[Record]:

@@ -176,3 +176,27 @@ def test_empty_inputs_and_bad_shapes():
     with pytest.raises(ValueError, match="gamma_dot"):
         segment_velocities_jvp(np.ones((2, 3)), np.ones((1, 3)), np.zeros((1, 3)), np.ones(1), 0.0, False,
                                np.ones((2, 3)), np.ones((1, 3)), np.ones((1, 3)), np.ones(2))
+
+
+def test_sets_vjp_equals_sum_of_set_vjps():
+    """One pass over the union of k segment subsets = the sum of the k subset VJPs."""
+    from flapshell.aero.biot_savart import segment_velocities_vjp, segment_velocities_vjp_sets
+
+    rng = np.random.default_rng(4)
+    pts = rng.standard_normal((9, 3))
+    a, b = rng.standard_normal((14, 3)), rng.standard_normal((14, 3))
+    g = rng.standard_normal(14)
+    member = (rng.random((3, 14)) < 0.5).astype(float)
+    vbar = rng.standard_normal((3, 9, 3))
+    for mirror in (False, True):
+        got = segment_velocities_vjp_sets(pts, a, b, g, 1e-3, mirror, vbar, member)
+        want = [np.zeros((9, 3)), np.zeros((14, 3)), np.zeros((14, 3)), np.zeros(14)]
+        for k in range(3):
+            sel = member[k] > 0
+            pb, ab, bb, gb = segment_velocities_vjp(pts, a[sel], b[sel], g[sel], 1e-3, mirror, vbar[k])
+            want[0] += pb
+            want[1][sel] += ab
+            want[2][sel] += bb
+            want[3][sel] += gb
+        for x, y in zip(got, want):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * np.max(np.abs(y)))
