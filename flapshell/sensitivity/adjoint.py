@@ -105,12 +105,28 @@ class SweepReport:
         return float(np.max(self.linear_residuals)) if self.linear_residuals else 0.0
 
 
+_RELATIONS: dict = {}
+
+
 def _relations(run) -> StepRelations:
+    """The run's :class:`StepRelations`, cached per mesh, material, flow, lattice and time step.
+
+    Its jitted products compile once per process for a given problem (a new instance would
+    compile them again: about 8 s per evaluation on the paper wing); the thickness is an
+    argument of every product, never a constant.
+    """
     cfg = run.config
-    gp = solvers.gen_alpha_parameters(cfg.solver.spectral_radius)
-    return StepRelations(run.extra["model"], cfg.wing.n_chord, cfg.wing.n_span, cfg.dt, gp,
-                         np.array([cfg.flow.velocity, 0.0, 0.0]), cfg.flow.density, cfg.aero.core_radius, True,
-                         run.extra["frame"].offset)
+    key = (cfg.wing, cfg.material, cfg.flow, cfg.aero, cfg.solver.spectral_radius, cfg.dt, cfg.case)
+    rel = _RELATIONS.get(key)
+    if rel is None:
+        gp = solvers.gen_alpha_parameters(cfg.solver.spectral_radius)
+        rel = StepRelations(run.extra["model"], cfg.wing.n_chord, cfg.wing.n_span, cfg.dt, gp,
+                            np.array([cfg.flow.velocity, 0.0, 0.0]), cfg.flow.density, cfg.aero.core_radius, True,
+                            run.extra["frame"].offset)
+        if len(_RELATIONS) >= 8:
+            _RELATIONS.pop(next(iter(_RELATIONS)))
+        _RELATIONS[key] = rel
+    return rel
 
 
 def _zero_state(model, nc, ns, rows):
@@ -121,7 +137,7 @@ def _zero_state(model, nc, ns, rows):
 
 def _initial_residual(rel: StepRelations, run):
     """The t = 0 relation that fixes a_0: M a_0 + C v_0 + P(u_0) + r_frame = 0 (free DOFs)."""
-    model, frame = rel.model, run.extra["frame"]
+    model, frame = run.extra["model"], run.extra["frame"]
     om, omd = frame.rates(run.steps[0].t)
     s0 = run.steps[0]
 
@@ -146,7 +162,7 @@ def adjoint_gradients(run, functions=LINEAR, tol: float = 1e-10, progress=None) 
     check_gradient_config(cfg)
     t0 = time.perf_counter()
     rel = _relations(run)
-    model = rel.model
+    model = run.extra["model"]
     h = np.asarray(model.thickness, dtype=float)
     N, nc, ns = cfg.time.n_steps, cfg.wing.n_chord, cfg.wing.n_span
     functions = tuple(functions)
@@ -188,7 +204,7 @@ def direct_derivatives(run, directions, functions=LINEAR, tol: float = 1e-10) ->
     check_gradient_config(cfg)
     t0 = time.perf_counter()
     rel = _relations(run)
-    model = rel.model
+    model = run.extra["model"]
     h = np.asarray(model.thickness, dtype=float)
     D = np.atleast_2d(np.asarray(directions, dtype=float))
     N, nc, ns = cfg.time.n_steps, cfg.wing.n_chord, cfg.wing.n_span

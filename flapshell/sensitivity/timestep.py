@@ -155,7 +155,9 @@ class StepRelations:
 
     Parameters
     ----------
-    model : the :class:`~flapshell.structure.model.ShellModel` (mesh, material, clamps).
+    model : a :class:`~flapshell.structure.model.ShellModel` of the mesh and material (its
+        element data, triangles and damping are used; its thickness is not: every product
+        takes the thickness as an argument).
     nc, ns : lattice shape. dt : s. gp : generalized-alpha parameters.
     v_inf : (3,) m/s; rho : kg/m^3; core : m; mirror : bool; offset : (3,) m root offset.
     """
@@ -306,7 +308,7 @@ class StepLinearization:
 
     def __init__(self, rel: StepRelations, run, i: int, h: np.ndarray, cfg, tol: float):
         self.rel, self.i, self.tol = rel, i, tol
-        model = rel.model
+        model = run.extra["model"]
         self.model = model
         nc, ns = rel.nc, rel.ns
         core, mirror = rel.core, rel.mirror
