@@ -106,6 +106,31 @@ def _pressure_change(dp: np.ndarray, dp_prev: np.ndarray) -> float:
     return float(np.linalg.norm(dp - dp_prev)) / scale
 
 
+def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_guess, modified: bool, factor):
+    """One generalized-alpha Newton solve of the shell with the loads fixed.
+
+    Newton starts from ``u_guess`` (the velocity predictor, or the previous sub-iteration).
+    If it fails, it is retried once with full Newton from the constant predictor u_n. Thin
+    designs need the retry: at 0.3 mm root thickness, the velocity predictor of a start-up
+    step overshot and Newton oscillated (4.8e3 -> 8.4e3 -> 5.5e3 ... diverged), while the
+    constant predictor converged in 15 iterations. The retry solves the same equations, so
+    the converged step is the same root and the adjoint is unaffected. When both fail, the
+    error carries both residual histories.
+    """
+    kw = dict(params=gp, frame=frame, external_force=f_ext, tol=cfg.solver.newton_tol,
+              max_iter=cfg.solver.max_newton_iter, step_index=i)
+    try:
+        return solvers.gen_alpha_step(model, state, dt, u_guess=u_guess, modified=modified, factor=factor, **kw)
+    except solvers.NewtonConvergenceError as first:
+        log.info("step %d: Newton failed from the predictor (%d iterations); retrying from u_n", i, first.iterations)
+        try:
+            return solvers.gen_alpha_step(model, state, dt, u_guess=state.u, modified=False, factor=None, **kw)
+        except solvers.NewtonConvergenceError as second:
+            raise solvers.NewtonConvergenceError(
+                i, second.iterations, list(first.residual_history) + list(second.residual_history),
+                what="time step (predictor, then retry from u_n)") from second
+
+
 def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progress=None,
                      air: bool = True) -> CoupledResult:
     """Time-march the aeroelastic flapping wing of ``cfg`` (paper section 2, Fig. 2).
@@ -171,10 +196,7 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
             t0 = time.perf_counter()
             # Later sub-iterations change the loads a little: modified Newton from the previous
             # sub-iteration's factorization (refreshed whenever convergence slows down).
-            new_state, rep = solvers.gen_alpha_step(
-                model, state, dt, params=gp, frame=frame, external_force=f_ext, tol=cfg.solver.newton_tol,
-                max_iter=cfg.solver.max_newton_iter, step_index=i, u_guess=u_k,
-                modified=k > 0, factor=factor)
+            new_state, rep = _structural_step(model, state, dt, gp, frame, f_ext, cfg, i, u_k, k > 0, factor)
             factor = rep.factor
             t_struct += time.perf_counter() - t0
             newton_total += rep.iterations

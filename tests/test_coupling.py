@@ -71,3 +71,33 @@ def test_sub_iteration_tolerance_tightened_100x_changes_nothing():
     amp = np.max(np.abs(a["CT"]))
     assert np.max(np.abs(a["CT"] - b["CT"])) < 1e-5 * amp
     assert np.median(a["sub_iterations"]) <= 5
+
+
+def test_failed_newton_is_retried_from_u_n(monkeypatch):
+    """A Newton failure from the predictor is retried once from u_n: same equations, same steps."""
+    from flapshell.structure import solvers
+
+    cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10})
+    ref = simulate_coupled(cfg)
+    orig = solvers.gen_alpha_step
+    calls = {"failed": 0}
+
+    def flaky(model, state, dt, **kw):
+        if kw.get("step_index") == 3 and calls["failed"] == 0:
+            calls["failed"] += 1
+            raise solvers.NewtonConvergenceError(3, 25, [1.0, 2.0])
+        return orig(model, state, dt, **kw)
+
+    monkeypatch.setattr(solvers, "gen_alpha_step", flaky)
+    got = simulate_coupled(cfg)
+    assert calls["failed"] == 1
+    scale = np.max(np.abs([s.u for s in ref.steps]))
+    for a, b in zip(ref.steps, got.steps):
+        assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale
+
+    def always(model, state, dt, **kw):
+        raise solvers.NewtonConvergenceError(kw.get("step_index"), 25, [1.0, 2.0])
+
+    monkeypatch.setattr(solvers, "gen_alpha_step", always)
+    with pytest.raises(solvers.NewtonConvergenceError, match="retry from u_n"):
+        simulate_coupled(cfg)
