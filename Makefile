@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_invacuo.py
 	$(BIN)/python benchmarks/bench_coupled.py
 	$(BIN)/python benchmarks/bench_biot_savart.py
+	$(BIN)/python benchmarks/bench_gradient.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
