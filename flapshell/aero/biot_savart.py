@@ -404,72 +404,14 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
-def _velocities_vjp_kernel(points, a, b, gamma, eps2, mirror, v_bar, n_chunks, points_bar, seg_bar):
+def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, points_bar, seg_bar):
     # Points are split into n_chunks contiguous blocks, one prange iteration each: a block owns
     # its rows of points_bar and its own slice seg_bar[chunk] (n_seg, 7: a_bar, b_bar,
     # gamma_bar) of the segment cotangents, which the caller sums over blocks. No shared writes.
     # Within a block the points, their cotangents and their partials are held transposed
     # (component-major, contiguous over points) so that the inner loop over points vectorizes;
     # the image is a second pass (not a branch in that loop), so mirror=False does half the work.
-    n_p = points.shape[0]
-    n_s = a.shape[0]
-    n_img = 2 if mirror else 1
-    for c in nb.prange(n_chunks):
-        i0 = (c * n_p) // n_chunks
-        m = ((c + 1) * n_p) // n_chunks - i0
-        x = np.empty((6, m))  # p, v_bar of the block
-        q = np.zeros((3, m))  # p_bar of the block
-        for j in range(m):
-            for k in range(3):
-                x[k, j] = points[i0 + j, k]
-                x[3 + k, j] = v_bar[i0 + j, k]
-        for s in range(n_s):
-            g = gamma[s] / FOUR_PI
-            sg = 0.0
-            for img in range(n_img):
-                # image (img = 1): start m(b), end m(a); its start partial goes to b, its end to a.
-                sy = 1.0 - 2.0 * img
-                if img == 0:
-                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
-                else:
-                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
-                sax = 0.0
-                say = 0.0
-                saz = 0.0
-                sbx = 0.0
-                sby = 0.0
-                sbz = 0.0
-                for j in range(m):
-                    wx, wy, wz = x[3, j], x[4, j], x[5, j]
-                    (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
-                     gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
-                                                wx, wy, wz, eps2)
-                    sg += wx * ux + wy * uy + wz * uz
-                    sax += gax
-                    say += gay
-                    saz += gaz
-                    sbx += gbx
-                    sby += gby
-                    sbz += gbz
-                    q[0, j] += g * gpx
-                    q[1, j] += g * gpy
-                    q[2, j] += g * gpz
-                o = 3 * img  # slot of this image's start point: a (0) or b (3)
-                seg_bar[c, s, o] += g * sax
-                seg_bar[c, s, o + 1] += g * sy * say
-                seg_bar[c, s, o + 2] += g * saz
-                seg_bar[c, s, 3 - o] += g * sbx
-                seg_bar[c, s, 4 - o] += g * sy * sby
-                seg_bar[c, s, 5 - o] += g * sbz
-            seg_bar[c, s, 6] = sg / FOUR_PI
-        for j in range(m):
-            for k in range(3):
-                points_bar[i0 + j, k] = q[k, j]
-
-
-@nb.njit(parallel=True, fastmath=True, cache=True)
-def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, points_bar, seg_bar):
-    # As _velocities_vjp_kernel, for k velocity fields over subsets ("sets") of one segment list:
+    # k velocity fields over subsets ("sets") of one segment list:
     # v_k(p) = sum_{s in set k} gamma_s u(p, a_s, b_s), cotangents v_bar[k]. The pair (p, s) gets
     # the cotangent w = sum_k member[k, s] v_bar[k, p]: one pass over the union of the sets.
     n_p = points.shape[0]
@@ -546,7 +488,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
 @nb.njit(parallel=True, fastmath=True, cache=True)
 def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n_chunks,
                                  points_bar, normals_bar, seg_bar):
-    # Same block structure as _velocities_vjp_kernel; seg_bar[chunk] is (n_seg, 6: a_bar, b_bar)
+    # Same block structure as _velocities_vjp_sets_kernel; seg_bar[chunk] is (n_seg, 6: a_bar, b_bar)
     # and A_bar_t is the cotangent transposed, (n_seg, n_points), contiguous over points.
     n_p = points.shape[0]
     n_s = a.shape[0]
@@ -693,15 +635,7 @@ def segment_velocities_vjp(points, a, b, gamma, core: float, mirror: bool,
     n_p, n_s = points.shape[0], a.shape[0]
     gamma = _as_shape(gamma, (n_s,), "gamma")
     v_bar = _as_shape(v_bar, (n_p, 3), "v_bar")
-    points_bar = np.zeros((n_p, 3))
-    if not (n_s and n_p):
-        return points_bar, np.zeros((n_s, 3)), np.zeros((n_s, 3)), np.zeros(n_s)
-    n_chunks = _n_chunks(n_p)
-    seg_bar = np.zeros((n_chunks, n_s, 7))
-    _velocities_vjp_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), v_bar, n_chunks,
-                           points_bar, seg_bar)
-    seg = seg_bar.sum(axis=0)  # (n_seg, 7)
-    return points_bar, np.ascontiguousarray(seg[:, 0:3]), np.ascontiguousarray(seg[:, 3:6]), seg[:, 6].copy()
+    return segment_velocities_vjp_sets(points, a, b, gamma, core, mirror, v_bar[None], np.ones((1, n_s)))
 
 
 def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, v_bar, member

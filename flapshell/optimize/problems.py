@@ -63,7 +63,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flapshell.config import CASES, Config
-from .driver import EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
+from .driver import _atomic_write_bytes, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
 from .mma import MMASettings
 
 logger = logging.getLogger(__name__)
@@ -473,17 +473,8 @@ class OptimizationOutcome:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write ``data`` to ``path`` atomically (the driver's helper: temporary file + os.replace)."""
+    _atomic_write_bytes(path, data)
 
 
 def _csv_bytes(header: list[str], rows: list[list]) -> bytes:

@@ -377,6 +377,8 @@ class StepLinearization:
         C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ _incidence(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)
         self.a_w, self.b_w, self.g_wing = a_w, b_w, self.sets[0][2]
+        # all segments (wing + wake) that the wake advance sees, built once per step
+        self.adv_segs = (np.concatenate([a_w, wa]), np.concatenate([b_w, wb]), np.concatenate([self.g_wing, wg]))
         # union of the wing and near sets, with the membership of the three sets (for _near_vjp)
         self.union = tuple(np.concatenate([self.sets[0][k], self.sets[1][k]]) for k in range(3))
         n_w, n_n = a_w.shape[0], self.sets[1][0].shape[0]
@@ -484,9 +486,7 @@ class StepLinearization:
         grid_bar = np.array(W_bar, dtype=float)  # nodes = grid + vel dt
         n_loc = self.n_loc
         pts = self.wake_grid[:n_loc].reshape(-1, 3)
-        a_all = np.concatenate([self.a_w, self.wa])
-        b_all = np.concatenate([self.b_w, self.wb])
-        g_all = np.concatenate([self.g_wing, self.wg])
+        a_all, b_all, g_all = self.adv_segs
         p_bar, a_bar, b_bar, g_bar = segment_velocities_vjp(pts, a_all, b_all, g_all, rel.core, rel.mirror,
                                                             grid_bar[:n_loc].reshape(-1, 3) * rel.dt)
         grid_bar[:n_loc] += p_bar.reshape(n_loc, ns + 1, 3)
@@ -629,9 +629,7 @@ class StepLinearization:
         n_loc = self.n_loc
         ad_w, bd_w = lattice_segments(d["corners"])
         ad_k, bd_k = lattice_segments(grid_dot)
-        a_all = np.concatenate([self.a_w, self.wa])
-        b_all = np.concatenate([self.b_w, self.wb])
-        g_all = np.concatenate([self.g_wing, self.wg])
+        a_all, b_all, g_all = self.adv_segs
         _, vel_dot = segment_velocities_jvp(
             self.wake_grid[:n_loc].reshape(-1, 3), a_all, b_all, g_all, rel.core, rel.mirror,
             grid_dot[:n_loc].reshape(-1, 3), np.concatenate([ad_w, ad_k]), np.concatenate([bd_w, bd_k]),
