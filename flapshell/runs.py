@@ -207,6 +207,9 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     u_hist = np.array([s.u for s in res.steps])
     vm_el, vm_max, k_vm = outputs.peak_von_mises(model, u_hist)
     n = cfg.time.steps_per_cycle
+    # The periodic response: the first cycle carries the start-up transient from rest.
+    _, vm_last, k_last = outputs.peak_von_mises(model, u_hist[-n:])
+    k_last += len(u_hist) - n
     mass_pair = 2.0 * float(np.sum(mesh.element_areas() * t_el) * cfg.material.density)
     coef = {k: h[k] for k in ("CL", "CT", "CP")}
     summary: dict[str, Any] = {
@@ -217,6 +220,8 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         "mass_kg": mass_pair,
         "max_von_mises_Pa": vm_max,
         "max_von_mises_t_over_T": float(res.steps[k_vm].t / cfg.kinematics.period),
+        "max_von_mises_last_cycle_Pa": vm_last,
+        "max_von_mises_last_cycle_t_over_T": float(res.steps[k_last].t / cfg.kinematics.period),
         "tip_w_max_m": float(np.max(np.abs(h["tip_w_m"]))),
         "tip_w_max_chords": float(np.max(np.abs(h["tip_w_m"])) / cfg.wing.chord),
         "sub_iterations_mean": float(np.mean(h["sub_iterations"])),

@@ -69,6 +69,10 @@ def test_simulate_flexible_cli_tiny_mesh(tmp_path):
     for key in ("CT_ave", "CP_ave", "CL_ave", "eta", "mass_kg", "max_von_mises_Pa", "tip_w_max_m"):
         assert key in s
     assert s["mass_kg"] == pytest.approx(2 * 1400 * 0.5e-3 * 0.05 * 0.10)
+    # One cycle: the last-cycle peak spans every step but the undeformed start, so it is the
+    # whole run's peak.
+    assert s["max_von_mises_last_cycle_Pa"] == s["max_von_mises_Pa"] > 0
+    assert s["max_von_mises_last_cycle_t_over_T"] == s["max_von_mises_t_over_T"]
     for name in ("history.csv", "force_history.png", "tip_history.png", "power_parts.png", "wing_wake.png"):
         assert (out / name).is_file()
     import meshio

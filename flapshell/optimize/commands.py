@@ -62,7 +62,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         print(f"{label:>18} {b[key] * scale:12.6g} {o[key] * scale:12.6g} {100 * r[key]:+8.2f}%")
     print(f"{'active':>18} {', '.join(s['active_constraints']) or 'none'} "
           f"(within {100 * s['active_tolerance']:g} % of the limit); KKT {s['kkt_residual']:.2e}")
-    print(f"{'peak von Mises':>18} {o['max_von_mises_Pa'] / 1e6:.1f} MPa "
+    print(f"{'peak von Mises':>18} {o['max_von_mises_Pa'] / 1e6:.1f} MPa over the run, "
+          f"{s['stress']['last_cycle_max_von_mises_Pa'] / 1e6:.1f} MPa in the last cycle "
           f"(limit {s['stress']['limit_Pa'] / 1e6:.0f} MPa)")
     print(f"{'verification':>18} {'agrees' if s['verification']['agrees'] else 'DIFFERS'} "
           f"(largest relative difference "

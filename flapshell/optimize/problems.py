@@ -776,6 +776,7 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
                   "active": abs(g) <= ACTIVE_TOL, "satisfied": g <= settings.mma.feas_tol})
         constraints.append(c)
     verified = {k: float(ver[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg", "max_von_mises_Pa")}
+    vm_last = float(ver.get("max_von_mises_last_cycle_Pa", math.nan))  # absent in older runs
     rel = {k: _rel(verified[k], optimizer[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg")}
     xmin, xmax = p.bounds_mm(cfg.case)
     t_mm = t_m * 1e3
@@ -807,11 +808,18 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
         "stop_reason": result.reason,
         "n_failed_evaluations": int(read_history(ckpt)["n_failed"].sum()),
         "stress": {"max_von_mises_Pa": verified["max_von_mises_Pa"],
+                   "last_cycle_max_von_mises_Pa": vm_last,
                    "baseline_max_von_mises_Pa": baseline.max_von_mises_Pa,
+                   "baseline_last_cycle_max_von_mises_Pa": float(
+                       baseline.summary.get("max_von_mises_last_cycle_Pa", math.nan)),
                    "limit_Pa": STRESS_LIMIT_PA,
                    "below_limit": bool(verified["max_von_mises_Pa"] < STRESS_LIMIT_PA),
+                   "last_cycle_below_limit": (bool(vm_last < STRESS_LIMIT_PA)
+                                              if math.isfinite(vm_last) else None),
                    "note": "matrix cracking of carbon-fibre plain weave (paper section 6); "
-                           "not a constraint of Eqs. (28)/(29), monitored only"},
+                           "not a constraint of Eqs. (28)/(29), monitored only. "
+                           "max_von_mises_Pa: over the whole run, whose first cycle is the "
+                           "start-up from rest; last_cycle: the periodic response"},
         "verification": {"values": verified, "optimizer_last_evaluation": optimizer,
                          "relative_difference": rel, "tolerance": VERIFY_TOL,
                          "agrees": bool(all(v <= VERIFY_TOL for v in rel.values())),

@@ -332,11 +332,16 @@ def _checks(runs: dict, cases) -> list[dict]:
             "100 % of the elements", None if frac is None else frac >= 0.999,
             "n/a" if frac is None else f"{100 * frac:.0f} % of the elements")
     # 8. stress
-    vm = {key: s["stress"]["max_von_mises_Pa"] for key, s in ok.items()}
-    add(f"peak von Mises stress of every optimum below {STRESS_LIMIT_PA / 1e6:.0f} MPa "
-        "(paper: at most 25 MPa)", True, "at most 25 MPa (section 6)",
-        all(v < STRESS_LIMIT_PA for v in vm.values()) if vm else None,
-        f"{min(vm.values()) / 1e6:.1f} to {max(vm.values()) / 1e6:.1f} MPa" if vm else "n/a")
+    for label, field in (("whole run, start-up from rest included", "max_von_mises_Pa"),
+                         ("last cycle, the periodic response", "last_cycle_max_von_mises_Pa")):
+        vm = {key: s["stress"].get(field, math.nan) for key, s in ok.items()}
+        vm = {k: v for k, v in vm.items() if math.isfinite(v)}
+        add(f"peak von Mises stress of every optimum below {STRESS_LIMIT_PA / 1e6:.0f} MPa "
+            f"({label})", True, "at most 25 MPa (section 6)",
+            all(v < STRESS_LIMIT_PA for v in vm.values()) if vm else None,
+            f"{min(vm.values()) / 1e6:.1f} to {max(vm.values()) / 1e6:.1f} MPa"
+            + (f"; above the limit: {', '.join(k for k, v in vm.items() if v >= STRESS_LIMIT_PA)}"
+               if any(v >= STRESS_LIMIT_PA for v in vm.values()) else "") if vm else "n/a")
     return checks
 
 
@@ -370,7 +375,8 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
         lines += ["", f"## {title}", "",
                   "| case | x_min (mm) | x_max (mm) | mass0 (g) | C_T0 | C_P0 | mass (g) | C_T,ave "
                   "| C_P,ave | change C_T | change C_P | change eta | active constraints | "
-                  "flapshell: iterations, KKT, converged | peak von Mises (MPa) |",
+                  "flapshell: iterations, KKT, converged | peak von Mises, whole run / last "
+                  "cycle (MPa) |",
                   "|" + "---|" * 15]
         for c in meta["cases"]:
             row = table[c]
@@ -395,10 +401,13 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
                 f"| {_pct(pch['CP'])} / {_pct(r['CP_ave'])} | {_pct(pch['eta'])} / "
                 f"{_pct(r['eta'])} | {pact} / {act} | {s['iterations']}, "
                 f"{s['kkt_residual']:.1e}, {'yes' if s['converged'] else 'no'} "
-                f"| - / {s['stress']['max_von_mises_Pa'] / 1e6:.1f} |")
+                f"| - / {s['stress']['max_von_mises_Pa'] / 1e6:.1f} / "
+                f"{_fmt(s['stress'].get('last_cycle_max_von_mises_Pa', math.nan) / 1e6, '.1f')} |")
     lines += ["", f"A constraint counts as active when it is within {100 * ACTIVE_TOL:g} % of its "
               "limit (the same test applied to the paper's numbers); the paper's change columns "
-              "are computed from its table entries."]
+              "are computed from its table entries. The stress column gives the peak over the whole "
+              "run, whose first cycle is the start-up from rest, and over the last (periodic) "
+              "cycle."]
     # Baseline offsets (computed).
     offs = {}
     for c in meta["cases"]:
