@@ -1,0 +1,96 @@
+"""The optimization pipeline end to end on the real physics (coupled solver and adjoint).
+
+The other tests of this folder drive the optimizer with fake physics (fake_physics.py), whose
+optima are known. This one runs ``flapshell optimize`` itself, with the default evaluator
+(:func:`flapshell.sensitivity.evaluate`) and forward runner, on a coarse wing (8 x 4 panels,
+one cycle of 30 steps), so that a break between the layers (units, scaling, signs of the
+objective or the constraints, the results folder) fails here and not in a paper-size run.
+Checks against independent computations:
+
+* the start design's CT and CP in the evaluator equal the independent baseline forward run
+  (``run_flexible``) to 1e-10;
+* the mass of every iterate equals the closed form ``2 rho sum A_j t_j``;
+* the optimum's values are reproduced by the independent verification run of thickness.csv;
+* the optimizer's scaled objective gradient (``-CT/CT0`` per mm) along its own first step
+  equals central differences of independent forward runs (catches a sign, unit or scaling
+  error between the adjoint and the MMA driver).
+
+Cost: about a minute on the 2-core machine (three coarse forward runs, one adjoint, compile).
+
+The full ``reproduce --quick`` (eight optimizations, about 6 minutes) is the slow test below.
+"""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from flapshell.cli import main
+from flapshell.config import Config
+from flapshell.mesh import wing_mesh
+from flapshell.runs import run_flexible
+
+
+@pytest.fixture
+def coarse_toml(tmp_path):
+    path = tmp_path / "coarse.toml"
+    path.write_text("[wing]\nn_span = 8\nn_chord = 4\n[time]\nsteps_per_cycle = 30\n"
+                    "n_cycles = 1\n")
+    return path
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_optimize_max_thrust_real_physics(tmp_path, coarse_toml, capsys):
+    out = tmp_path / "opt"
+    rc = main(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "1",
+               "--config", str(coarse_toml), "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    base = json.loads((out / "baseline" / "summary.json").read_text())
+    evals = [json.loads(line) for line in
+             (out / "checkpoint" / "evaluations.jsonl").read_text().splitlines()]
+    assert len(evals) == 1 and not evals[0]["failed"]
+    # The evaluator's start design against the independent baseline run.
+    assert evals[0]["CT_ave"] == pytest.approx(base["CT_ave"], rel=1e-10)
+    assert evals[0]["CP_ave"] == pytest.approx(base["CP_ave"], rel=1e-10)
+    # Mass of the saved design in closed form; the verification run reproduces its values.
+    cfg = Config.from_toml(coarse_toml)
+    areas = wing_mesh(cfg.wing).element_areas()
+    thick = np.array([float(r["thickness_m"]) for r in _rows(out / "thickness.csv")])
+    assert thick.shape == areas.shape
+    assert s["optimum"]["mass_kg"] == pytest.approx(
+        2.0 * cfg.material.density * float(areas @ thick), rel=1e-12)
+    assert s["verification"]["agrees"]
+    for name in ("convergence.csv", "convergence.png", "thickness_map.png", "history.csv"):
+        assert (out / name).is_file()
+
+    # The optimizer's scaled gradient (f0 = -CT/CT0, x in mm) along its own first step,
+    # against central differences of independent forward runs.
+    with np.load(out / "checkpoint" / "iterations" / "iter_0000.npz") as rec:
+        x0, df0dx, x1 = rec["x"], rec["df0dx"], rec["state_x"]
+    d = x1 - x0
+    assert np.abs(d).max() > 0.1  # a real step (move limit 0.2 of the 1.7 mm range)
+    eps = 1e-2
+
+    def f0(x_mm):
+        return -run_flexible(cfg, thickness=x_mm * 1e-3).summary["CT_ave"] / base["CT_ave"]
+
+    fd = (f0(x0 + eps * d) - f0(x0 - eps * d)) / (2 * eps)
+    assert df0dx @ d == pytest.approx(fd, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_reproduce_quick_real_physics(tmp_path, capsys):
+    """``flapshell reproduce --quick``: all eight optimizations on the coarse wing."""
+    out = tmp_path / "r"
+    rc = main(["reproduce", "--quick", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert len(s["runs"]) == 8 and not any("failed" in r for r in s["runs"].values())
+    assert all(r["verification"]["agrees"] for r in s["runs"].values())
+    assert (out / "tables.md").read_text().count("\n| ") >= 10
