@@ -160,6 +160,10 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
             "time": f"{run_cfg.time.steps_per_cycle} steps per cycle, "
                     f"{run_cfg.time.n_cycles} cycles",
             "wall_time_s": wall,
+            "resumed": resume,
+            "evaluations_s_all_sessions": float(sum(
+                r.get("timing", {}).get("evaluations_s_all_sessions", 0.0)
+                for r in runs.values() if "failed" not in r)),
             "date": datetime.date.today().isoformat()}
     _atomic_write(out / "tables.md", tables_markdown(runs, meta, checks).encode())
     summary = {**meta, "checks": checks, "runs": {
@@ -356,8 +360,12 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
         "",
         f"Paper values copied from {CITATION}. flapshell values from this run "
         f"({meta['date']}; {'QUICK run' if meta['quick'] else 'paper discretization'}: "
-        f"{meta['mesh']}, {meta['time']}, at most {meta['max_iter']} MMA iterations; total wall "
-        f"time {meta['wall_time_s']:.0f} s).",
+        f"{meta['mesh']}, {meta['time']}, at most {meta['max_iter']} MMA iterations; "
+        + (f"this resumed call's wall time {meta['wall_time_s']:.0f} s; the function and "
+           f"gradient evaluations of all sessions took "
+           f"{meta.get('evaluations_s_all_sessions', math.nan):.0f} s"
+           if meta.get("resumed") else f"total wall time {meta['wall_time_s']:.0f} s")
+        + ").",
         "",
         "Each cell is *paper / flapshell*. Mass in g for both wings; C_T and C_P are last-cycle "
         "averages (paper Eq. 27); flapshell's optimum values are those of the independent "

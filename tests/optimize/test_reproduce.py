@@ -87,6 +87,12 @@ def test_reproduce_refuses_existing_runs_and_bad_input_before_work(tmp_path):
                   forward=fp.forward, cases=(2,))
     assert s["runs"]["case2/min-power"]["iterations"] == 3
     assert fp.forward_calls == n[1] + 2  # baseline reused; two verification runs
+    # A resumed call's wall time is not the optimizations' cost: the header says so and gives
+    # the evaluations' time summed over the sessions.
+    header = (tmp_path / "tables.md").read_text().splitlines()[2]
+    assert "this resumed call's wall time" in header
+    assert s["evaluations_s_all_sessions"] == pytest.approx(sum(
+        r["timing"]["evaluations_s_all_sessions"] for r in s["runs"].values()))
 
 
 def test_tables_markdown_without_results_shows_the_paper():
