@@ -448,4 +448,6 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
     failed = [k for k, s in runs.items() if "failed" in s]
     if failed:
         lines.append(f"- Failed: {', '.join(failed)} (see summary.json for the solver messages).")
+    lines += ["", "Why flapshell differs where it does (baseline offset, case 3's power design, the "
+              "stress, convergence): docs/optimize.md, section \"Paper-size runs\"."]
     return "\n".join(lines) + "\n"
