@@ -92,5 +92,5 @@ def test_reproduce_quick_real_physics(tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
     assert len(s["runs"]) == 8 and not any("failed" in r for r in s["runs"].values())
-    assert all(r["verification"]["agrees"] for r in s["runs"].values())
+    assert all(r["verification_agrees"] for r in s["runs"].values())
     assert (out / "tables.md").read_text().count("\n| ") >= 10
