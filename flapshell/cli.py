@@ -72,6 +72,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         res = runs.run_flexible(cfg, out=out, progress=not args.quiet, thickness=thickness, vtk=args.vtk)
     keys = [k for k in ("CL_ave", "CT_ave", "CP_ave", "eta", "mass_kg", "tip_w_max_m", "max_von_mises_Pa",
+                        "max_von_mises_last_cycle_Pa",
                         "sub_iterations_mean", "n_steps", "wall_time_s")
             if k in res.summary]
     for k in keys:
