@@ -205,10 +205,11 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     h = coupled_histories(res)
     model = res.extra["model"]
     u_hist = np.array([s.u for s in res.steps])
-    vm_el, vm_max, k_vm = outputs.peak_von_mises(model, u_hist)
     n = cfg.time.steps_per_cycle
+    vm_hist = outputs.von_mises_history(model, u_hist)  # (n_t, n_el), computed once
+    vm_el, vm_max, k_vm = outputs.peak_of(vm_hist)
     # The periodic response: the first cycle carries the start-up transient from rest.
-    _, vm_last, k_last = outputs.peak_von_mises(model, u_hist[-n:])
+    _, vm_last, k_last = outputs.peak_of(vm_hist[-n:])
     k_last += len(u_hist) - n
     mass_pair = 2.0 * float(np.sum(mesh.element_areas() * t_el) * cfg.material.density)
     coef = {k: h[k] for k in ("CL", "CT", "CP")}

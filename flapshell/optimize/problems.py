@@ -56,14 +56,13 @@ import math
 import os
 from pathlib import Path
 import shutil
-import tempfile
 import time
 from typing import Any, Callable
 
 import numpy as np
 
 from flapshell.config import CASES, Config
-from .driver import _atomic_write_bytes, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
+from .driver import _atomic_write_bytes as _atomic_write, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
 from .mma import MMASettings
 
 logger = logging.getLogger(__name__)
@@ -470,11 +469,6 @@ class OptimizationOutcome:
     result: MMAResult
     thickness_m: np.ndarray
     out_dir: Path
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (the driver's helper: temporary file + os.replace)."""
-    _atomic_write_bytes(path, data)
 
 
 def _csv_bytes(header: list[str], rows: list[list]) -> bytes:

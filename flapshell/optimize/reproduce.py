@@ -339,13 +339,15 @@ def _checks(runs: dict, cases) -> list[dict]:
     for label, field in (("whole run, start-up from rest included", "max_von_mises_Pa"),
                          ("last cycle, the periodic response", "last_cycle_max_von_mises_Pa")):
         vm = {key: s["stress"].get(field, math.nan) for key, s in ok.items()}
-        vm = {k: v for k, v in vm.items() if math.isfinite(v)}
+        vm = {k: v for k, v in vm.items() if math.isfinite(v)}  # absent in older runs
+        above = [k for k, v in vm.items() if v >= STRESS_LIMIT_PA]
+        detail = "n/a"
+        if vm:
+            detail = f"{min(vm.values()) / 1e6:.1f} to {max(vm.values()) / 1e6:.1f} MPa"
+            if above:
+                detail += f"; above the limit: {', '.join(above)}"
         add(f"peak von Mises stress of every optimum below {STRESS_LIMIT_PA / 1e6:.0f} MPa "
-            f"({label})", True, "at most 25 MPa (section 6)",
-            all(v < STRESS_LIMIT_PA for v in vm.values()) if vm else None,
-            f"{min(vm.values()) / 1e6:.1f} to {max(vm.values()) / 1e6:.1f} MPa"
-            + (f"; above the limit: {', '.join(k for k, v in vm.items() if v >= STRESS_LIMIT_PA)}"
-               if any(v >= STRESS_LIMIT_PA for v in vm.values()) else "") if vm else "n/a")
+            f"({label})", True, "at most 25 MPa (section 6)", not above if vm else None, detail)
     return checks
 
 

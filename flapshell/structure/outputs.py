@@ -77,18 +77,27 @@ def von_mises_surfaces(model, d) -> np.ndarray:
                                      model.material.youngs_modulus, model.material.poisson_ratio))
 
 
-def peak_von_mises(model, history) -> tuple[np.ndarray, float, int]:
-    """Peak over time of the surface von Mises stress.
+def von_mises_history(model, history) -> np.ndarray:
+    """(n_t, n_el) Pa surface von Mises stress per step (the larger of bottom and top).
 
-    Parameters
-    ----------
-    history : (n_t, n_nodes, 6) DOF history.
+    ``history`` is the (n_t, n_nodes, 6) DOF history.
+    """
+    return np.stack([von_mises_surfaces(model, d).max(axis=1) for d in history])
+
+
+def peak_of(vm) -> tuple[np.ndarray, float, int]:
+    """Peak over time of a :func:`von_mises_history` ``vm`` (n_t, n_el).
 
     Returns
     -------
     per_element : (n_el,) Pa maximum over time and both surfaces.
-    peak : Pa overall maximum. step : time index of the peak.
+    peak : Pa overall maximum. step : time index (into ``vm``) of the peak.
     """
-    vm = np.stack([von_mises_surfaces(model, d).max(axis=1) for d in history])  # (n_t, n_el)
     k = int(np.argmax(vm.max(axis=1)))
     return vm.max(axis=0), float(vm.max()), k
+
+
+def peak_von_mises(model, history) -> tuple[np.ndarray, float, int]:
+    """Peak over time of the surface von Mises stress of a DOF history (n_t, n_nodes, 6):
+    ``peak_of(von_mises_history(model, history))``."""
+    return peak_of(von_mises_history(model, history))

@@ -16,6 +16,25 @@ Sources
 
 import numpy as np
 
+from flapshell.optimize.mma import mma_init, mma_update
+
+
+def solve(fun, x0, bounds, settings, max_iter):
+    """Iterate flapshell's MMA on ``fun`` until its stopping rule or ``max_iter`` iterations.
+
+    Returns ``(state, infos)``: the state whose design met the rule (or the last one) and the
+    per-iteration diagnostics.
+    """
+    state = mma_init(x0, *bounds, settings)
+    infos = []
+    for _ in range(max_iter):
+        new_state, info = mma_update(state, *fun(state.x), bounds, settings)
+        infos.append(info)
+        if info.converged:
+            return state, infos
+        state = new_state
+    return state, infos
+
 BEAM_C = np.array([61.0, 37.0, 19.0, 7.0, 1.0])
 BEAM_F_STAR = 1.339956360599074
 BEAM_X_STAR_PUBLISHED = np.array([6.016016, 5.309174, 4.494330, 3.501475, 2.152665])

@@ -16,20 +16,8 @@ from flapshell.optimize.mma import (
 from flapshell.optimize import mma as mma_module
 from mma_problems import (
     BEAM_BOUNDS, BEAM_C, BEAM_F_STAR, BEAM_X0, BEAM_X_STAR_PUBLISHED, TOY_BOUNDS, TOY_F_STAR,
-    TOY_X0, TOY_X_STAR, beam, beam_x_star, separable_quadratic, toy,
+    TOY_X0, TOY_X_STAR, beam, beam_x_star, separable_quadratic, solve, toy,
 )
-
-
-def _solve(fun, x0, bounds, settings, max_iter):
-    state = mma_init(x0, *bounds, settings)
-    infos = []
-    for _ in range(max_iter):
-        new_state, info = mma_update(state, *fun(state.x), bounds, settings)
-        infos.append(info)
-        if info.converged:
-            return state, infos
-        state = new_state
-    return state, infos
 
 
 def test_beam_closed_form_matches_published_optimum():
@@ -42,7 +30,7 @@ def test_beam_closed_form_matches_published_optimum():
 
 def test_beam_reaches_optimum_within_15_iterations():
     """Svanberg (1987) five-segment cantilever beam, start x = 5, bounds [1, 10]."""
-    state, infos = _solve(beam, BEAM_X0, BEAM_BOUNDS, MMASettings(), 15)
+    state, infos = solve(beam, BEAM_X0, BEAM_BOUNDS, MMASettings(), 15)
     assert infos[-1].converged, infos[-1]
     assert len(infos) <= 15
     f0, _, fval, _ = beam(state.x)
@@ -55,7 +43,7 @@ def test_beam_reaches_optimum_within_15_iterations():
 
 def test_toy_problem_reaches_optimum_within_15_iterations():
     """Svanberg (2007) notes, three-variable problem with two quadratic constraints."""
-    state, infos = _solve(toy, TOY_X0, TOY_BOUNDS, MMASettings(), 15)
+    state, infos = solve(toy, TOY_X0, TOY_BOUNDS, MMASettings(), 15)
     assert infos[-1].converged, infos[-1]
     assert len(infos) <= 15
     f0, _, fval, _ = toy(state.x)
@@ -74,7 +62,7 @@ def test_separable_quadratic_many_variables(n):
     """
     evaluate, x0, x_star, f_star = separable_quadratic(n, seed=3)
     settings = MMASettings()
-    state, infos = _solve(evaluate, x0, (0.0, 1.0), settings, 60)
+    state, infos = solve(evaluate, x0, (0.0, 1.0), settings, 60)
     assert infos[-1].converged
     assert all(i.subproblem.converged for i in infos)
     assert max(i.subproblem.residual for i in infos) <= 0.9 * settings.subproblem_tol
@@ -93,8 +81,8 @@ def test_objective_scaling_initial_is_invariant():
         return 1000.0 * f0, 1000.0 * g, fv, J
 
     s_ref = MMASettings(scaling="initial")
-    x_ref, _ = _solve(beam, BEAM_X0, BEAM_BOUNDS, s_ref, 15)
-    x_big, infos = _solve(beam_big, BEAM_X0, BEAM_BOUNDS, s_ref, 15)
+    x_ref, _ = solve(beam, BEAM_X0, BEAM_BOUNDS, s_ref, 15)
+    x_big, infos = solve(beam_big, BEAM_X0, BEAM_BOUNDS, s_ref, 15)
     np.testing.assert_allclose(x_big.x, x_ref.x, rtol=1e-9)
     assert x_big.f0_scale == pytest.approx(1.0 / (1000.0 * 0.0624 * 25.0), rel=1e-15)
     assert abs(beam(x_big.x)[0] - BEAM_F_STAR) / BEAM_F_STAR < 1e-8

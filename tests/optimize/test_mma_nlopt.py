@@ -16,8 +16,10 @@ the closed-form optima in tests/optimize/test_mma.py.
 import numpy as np
 import pytest
 
-from flapshell.optimize.mma import MMASettings, mma_init, mma_update
-from mma_problems import BEAM_BOUNDS, BEAM_X0, TOY_BOUNDS, TOY_X0, beam, separable_quadratic, toy
+from flapshell.optimize.mma import MMASettings
+from mma_problems import (
+    BEAM_BOUNDS, BEAM_X0, TOY_BOUNDS, TOY_X0, beam, separable_quadratic, solve, toy,
+)
 
 nlopt = pytest.importorskip("nlopt")
 
@@ -53,17 +55,6 @@ def _nlopt_solve(fun, x0, bounds):
     return x, opt.last_optimum_value(), calls[0]
 
 
-def _flapshell_solve(fun, x0, bounds, max_iter=60):
-    settings = MMASettings()
-    state = mma_init(x0, *bounds, settings)
-    for _ in range(max_iter):
-        new_state, info = mma_update(state, *fun(state.x), bounds, settings)
-        if info.converged:
-            return state.x
-        state = new_state
-    raise AssertionError(f"flapshell MMA did not converge in {max_iter} iterations: {info}")
-
-
 @pytest.mark.parametrize("name", ["beam", "toy", "separable-64"])
 def test_optimum_agrees_with_nlopt_mma(name):
     if name == "beam":
@@ -74,7 +65,9 @@ def test_optimum_agrees_with_nlopt_mma(name):
         fun, x0, _, _ = separable_quadratic(64, seed=3)
         bounds = (0.0, 1.0)
     x_nl, f_nl, _ = _nlopt_solve(fun, x0, bounds)
-    x_fs = _flapshell_solve(fun, x0, bounds)
+    state, infos = solve(fun, x0, bounds, MMASettings(), 60)
+    assert infos[-1].converged, infos[-1]
+    x_fs = state.x
     f_fs = fun(x_fs)[0]
     assert np.all(fun(x_nl)[2] <= 1e-6), "NLopt ended infeasible"
     assert np.all(fun(x_fs)[2] <= 1e-6), "flapshell ended infeasible"
