@@ -109,26 +109,47 @@ def _pressure_change(dp: np.ndarray, dp_prev: np.ndarray) -> float:
 def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_guess, modified: bool, factor):
     """One generalized-alpha Newton solve of the shell with the loads fixed.
 
-    Newton starts from ``u_guess`` (the velocity predictor, or the previous sub-iteration).
-    If it fails, it is retried once with full Newton from the constant predictor u_n. Thin
-    designs need the retry: at 0.3 mm root thickness, the velocity predictor of a start-up
-    step overshot and Newton oscillated (4.8e3 -> 8.4e3 -> 5.5e3 ... diverged), while the
-    constant predictor converged in 15 iterations. The retry solves the same equations, so
-    the converged step is the same root and the adjoint is unaffected. When both fail, the
-    error carries both residual histories.
+    Up to three attempts, each tried only when the one before failed:
+
+    1. Newton from ``u_guess`` (the velocity predictor, or the previous sub-iteration), modified
+       Newton on later sub-iterations;
+    2. full Newton from the constant predictor u_n. At 0.3 mm root thickness the velocity
+       predictor of a start-up step overshot and Newton oscillated (4.8e3 -> 8.4e3 -> 5.5e3 ...
+       diverged), while the constant predictor converged in 15 iterations;
+    3. damped Newton from u_n: every update that more than doubles the residual norm is halved
+       (up to 12 times) and twice the iterations are allowed. The case-2 thrust design of the
+       paper-size MMA (thin root, step 24 at t/T = 0.48) diverged from both starts (8.5e3 ->
+       3.4e4 -> 1.2e5 ...); damped Newton converged in 19 iterations, and the thrust of the
+       design continued that of its neighbours smoothly (0.404673 -> 0.404694). A strictly
+       monotone rule (halve every increase) is no good: the residual norm mixes forces and
+       moments, ordinary Newton steps raise it briefly, and halving them stalled even the
+       first step of the coarse test wing (0.1097 -> 0.1091 -> 0.1089 ...).
+
+    Every attempt solves the same equations to the same tolerance, so the converged step is
+    the same root and the adjoint is unaffected; the later attempts only run where the first
+    would have raised, so designs that converged before give bit-identical results. When all
+    fail, the error carries the three residual histories.
     """
-    kw = dict(params=gp, frame=frame, external_force=f_ext, tol=cfg.solver.newton_tol,
-              max_iter=cfg.solver.max_newton_iter, step_index=i)
-    try:
-        return solvers.gen_alpha_step(model, state, dt, u_guess=u_guess, modified=modified, factor=factor, **kw)
-    except solvers.NewtonConvergenceError as first:
-        log.info("step %d: Newton failed from the predictor (%d iterations); retrying from u_n", i, first.iterations)
+    kw = dict(params=gp, frame=frame, external_force=f_ext, tol=cfg.solver.newton_tol, step_index=i)
+    max_iter = cfg.solver.max_newton_iter
+    attempts = (
+        ("predictor", dict(u_guess=u_guess, modified=modified, factor=factor, max_iter=max_iter)),
+        ("retry from u_n", dict(u_guess=state.u, modified=False, factor=None, max_iter=max_iter)),
+        ("damped retry from u_n", dict(u_guess=state.u, modified=False, factor=None,
+                                       max_iter=2 * max_iter, max_backtracks=12, backtrack_growth=2.0)),
+    )
+    history: list[float] = []
+    for n, (name, extra) in enumerate(attempts):
         try:
-            return solvers.gen_alpha_step(model, state, dt, u_guess=state.u, modified=False, factor=None, **kw)
-        except solvers.NewtonConvergenceError as second:
-            raise solvers.NewtonConvergenceError(
-                i, second.iterations, list(first.residual_history) + list(second.residual_history),
-                what="time step (predictor, then retry from u_n)") from second
+            return solvers.gen_alpha_step(model, state, dt, **kw, **extra)
+        except solvers.NewtonConvergenceError as exc:
+            history += list(exc.residual_history)
+            if n + 1 == len(attempts):
+                raise solvers.NewtonConvergenceError(
+                    i, exc.iterations, history,
+                    attempts=", then ".join(a for a, _ in attempts)) from exc
+            log.info("step %d: Newton failed (%s, %d iterations); next: %s", i, name,
+                     exc.iterations, attempts[n + 1][0])
 
 
 def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progress=None,

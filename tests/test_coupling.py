@@ -73,24 +73,27 @@ def test_sub_iteration_tolerance_tightened_100x_changes_nothing():
     assert np.median(a["sub_iterations"]) <= 5
 
 
-def test_failed_newton_is_retried_from_u_n(monkeypatch):
-    """A Newton failure from the predictor is retried once from u_n: same equations, same steps."""
+def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
+    """A Newton failure from the predictor is retried from u_n, and a second failure with
+    damped Newton (an update that doubles the residual norm is halved): same equations, same
+    steps."""
     from flapshell.structure import solvers
 
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10})
     ref = simulate_coupled(cfg)
     orig = solvers.gen_alpha_step
-    calls = {"failed": 0}
+    seen = []
 
     def flaky(model, state, dt, **kw):
-        if kw.get("step_index") == 3 and calls["failed"] == 0:
-            calls["failed"] += 1
-            raise solvers.NewtonConvergenceError(3, 25, [1.0, 2.0])
+        if kw.get("step_index") == 3 and len(seen) < 3:
+            seen.append(kw.get("backtrack_growth", 10.0))
+            if len(seen) < 3:
+                raise solvers.NewtonConvergenceError(3, 25, [1.0, 2.0])
         return orig(model, state, dt, **kw)
 
     monkeypatch.setattr(solvers, "gen_alpha_step", flaky)
     got = simulate_coupled(cfg)
-    assert calls["failed"] == 1
+    assert seen == [10.0, 10.0, 2.0]  # predictor, u_n, damped
     scale = np.max(np.abs([s.u for s in ref.steps]))
     for a, b in zip(ref.steps, got.steps):
         assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale
@@ -99,5 +102,7 @@ def test_failed_newton_is_retried_from_u_n(monkeypatch):
         raise solvers.NewtonConvergenceError(kw.get("step_index"), 25, [1.0, 2.0])
 
     monkeypatch.setattr(solvers, "gen_alpha_step", always)
-    with pytest.raises(solvers.NewtonConvergenceError, match="retry from u_n"):
+    with pytest.raises(solvers.NewtonConvergenceError,
+                       match=r"step 1 after 25 iterations \(tried: predictor, then retry from u_n, "
+                             r"then damped retry from u_n\); residual norms: \[1.000e\+00, 2.000e\+00, 1"):
         simulate_coupled(cfg)

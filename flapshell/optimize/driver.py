@@ -81,7 +81,14 @@ class RunSettings:
         After a failure the trial design becomes ``x_acc + step_back (x_trial - x_acc)``, with
         ``x_acc`` the last accepted design. (0, 1).
     move_shrink : float
-        After a failure the move limit is multiplied by this (and stays reduced). (0, 1).
+        After a failure the move limit is multiplied by this. (0, 1).
+    move_regrow : float
+        After an iteration whose design was evaluated at the first try, a move limit below
+        ``mma.move`` is multiplied by this (capped at ``mma.move``) before the next step, so a
+        run recovers its step length once it has left the region that failed. 1 keeps a reduced
+        move limit for good (the rule of flapshell before 2026-12-15, under which the case-2
+        thrust run of ``results/paper`` stalled at a move limit of 0.0016 after seven
+        failures). [1, 10].
     """
 
     mma: MMASettings = field(default_factory=MMASettings)
@@ -89,6 +96,7 @@ class RunSettings:
     max_failures: int = 5
     step_back: float = 0.5
     move_shrink: float = 0.5
+    move_regrow: float = 2.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.mma, MMASettings):
@@ -101,6 +109,9 @@ class RunSettings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 < v < 1.0):
                 raise ValueError(f"{name} = {v!r} is outside its allowed range (0, 1)")
+        v = self.move_regrow
+        if not (isinstance(v, (int, float)) and 1.0 <= v <= 10.0):
+            raise ValueError(f"move_regrow = {v!r} is outside its allowed range [1, 10]")
 
     def to_dict(self) -> dict:
         """JSON-serialisable form (tuples become lists)."""
@@ -238,6 +249,23 @@ def _settings_record(settings: RunSettings, xmin, xmax) -> dict:
     return d
 
 
+def _check_stored_settings(path: Path, record: dict) -> None:
+    """Refuse a resume whose settings or bounds differ from those stored at ``path``.
+
+    A checkpoint written before a driver setting existed (``move_regrow``) lacks its key; it
+    resumes with the setting's requested value, and a warning says from which iteration on.
+    """
+    stored = json.loads(path.read_text())
+    current = json.loads(json.dumps(record))
+    added = sorted(set(current) - set(stored))
+    if {k: v for k, v in current.items() if k not in added} != stored:
+        raise ValueError(f"resume: settings or bounds differ from those stored in {path}")
+    if added:
+        logger.warning(
+            "resume: %s predates the driver settings %s; the resumed iterations use %s",
+            path, ", ".join(added), ", ".join(f"{k} = {current[k]!r}" for k in added))
+
+
 def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
             resume: bool = False) -> MMAResult:
     """Run MMA to convergence, writing every completed iteration to ``out_dir``.
@@ -277,7 +305,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     Failed evaluation: with ``x_acc = state.xold1`` the last accepted design, the trial design
     becomes ``x_acc + step_back (x_trial - x_acc)`` and the move limit ``move * move_shrink``;
     each failure is logged at WARNING level and counted in the ``n_failed`` column of the
-    iteration that finally succeeds.
+    iteration that finally succeeds. An iteration evaluated at the first try regrows a reduced
+    move limit by ``move_regrow`` (up to ``mma.move``) before its step.
     """
     if not isinstance(settings, RunSettings):
         raise ValueError(f"settings must be a RunSettings, got {type(settings).__name__}")
@@ -292,11 +321,7 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     if resume:
         settings_path = out_dir / "settings.json"
         if settings_path.exists():
-            stored = json.loads(settings_path.read_text())
-            if stored != json.loads(json.dumps(record)):
-                raise ValueError(
-                    f"resume: settings or bounds differ from those stored in {settings_path}"
-                )
+            _check_stored_settings(settings_path, record)
         for _, p in existing:
             with np.load(p) as data:
                 records.append({k: data[k].copy() for k in data.files})
@@ -345,6 +370,12 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
                     settings.step_back, state.move, move,
                 )
                 state = replace(state, x=x_trial, move=move)
+        if n_failed == 0 and state.move < settings.mma.move:
+            move = min(settings.mma.move, state.move * settings.move_regrow)
+            if move != state.move:
+                logger.info("iteration %d: move limit %.3g -> %.3g (evaluated at the first try)",
+                            state.iteration, state.move, move)
+            state = replace(state, move=move)
         new_state, info = mma_update(state, f0, df0dx, fval, dfdx, (xmin, xmax), settings.mma)
         rec = {
             "iteration": np.asarray(state.iteration), "x": state.x,

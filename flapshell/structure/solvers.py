@@ -51,13 +51,15 @@ log = logging.getLogger(__name__)
 class NewtonConvergenceError(RuntimeError):
     """Newton did not converge: carries the step, the iteration count and the residual history."""
 
-    def __init__(self, step, iterations: int, residual_history, what: str = "time step"):
+    def __init__(self, step, iterations: int, residual_history, what: str = "time step",
+                 attempts: str | None = None):
         self.step = step
         self.iterations = iterations
         self.residual_history = list(residual_history)
         hist = ", ".join(f"{r:.3e}" for r in self.residual_history)
-        super().__init__(f"Newton did not converge at {what} {step} after {iterations} iterations; "
-                         f"residual norms: [{hist}]")
+        tried = f" (tried: {attempts})" if attempts else ""
+        super().__init__(f"Newton did not converge at {what} {step} after {iterations} iterations"
+                         f"{tried}; residual norms: [{hist}]")
 
 
 class GenAlphaParameters(NamedTuple):
@@ -432,7 +434,8 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
                    frame: rot.FrameMotion | None = None, external_force=None, external_jacobian=None,
                    tol: float = 1e-6, atol: float = 0.0, max_iter: int = 25, step_index=None, u_guess=None,
                    modified: bool = False, tangent_refresh_ratio: float = 0.25, predictor: str = "newmark",
-                   max_backtracks: int = 6, factor=None) -> tuple[DynamicState, StepReport]:
+                   max_backtracks: int = 6, backtrack_growth: float = 10.0,
+                   factor=None) -> tuple[DynamicState, StepReport]:
     """Advance one generalized-alpha step from ``state`` (the single-step API for the coupling).
 
     Parameters
@@ -456,8 +459,10 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         thin shell keep oscillating accelerations, and for suddenly applied concentrated loads,
         whose initial acceleration makes the Newmark predictor kinked; in-vacuo flapping:
         newmark 2.9-3.2 iterations per step, constant 3.9).
-    max_backtracks : an update that grows the residual norm more than tenfold is halved up to
-        this many times (0: plain Newton).
+    max_backtracks : an update that grows the residual norm more than ``backtrack_growth``
+        times is halved up to this many times (0: plain Newton).
+    backtrack_growth : residual growth factor that triggers a halving (default 10; the
+        coupling's last, damped retry uses 2). >= 1.
     factor : with ``modified=True``, a factorization to start from (``StepReport.factor`` of an
         earlier call on the same step, e.g. the previous aeroelastic sub-iteration).
     modified : False: full Newton (AD tangent re-assembled and factorized every iteration).
@@ -474,6 +479,8 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
     NewtonConvergenceError
         with the step, the iterations and the residual norm history.
     """
+    if not backtrack_growth >= 1.0:
+        raise ValueError(f"backtrack_growth = {backtrack_growth!r} must be >= 1")
     am, af, beta, gamma = params
     omega, omega_dot = (np.zeros(3), np.zeros(3)) if frame is None else frame.rates(state.t + (1.0 - af) * dt)
     offset = np.zeros(3) if frame is None else np.asarray(frame.offset, dtype=float)
@@ -509,7 +516,7 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         f = _ext_at(external_force, t_f, u_f)
         rf = model.to_free(np.asarray(r_int) - f)
         nr = float(np.linalg.norm(rf))
-        if u_prev is not None and n_back < max_backtracks and not (nr <= 10.0 * nr_prev):
+        if u_prev is not None and n_back < max_backtracks and not (nr <= backtrack_growth * nr_prev):
             u = u_prev + 0.5 * (u - u_prev)
             n_back += 1
             continue

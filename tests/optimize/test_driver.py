@@ -120,6 +120,10 @@ def test_failed_evaluation_steps_back_and_shrinks_move(tmp_path, caplog):
     np.testing.assert_array_equal(rec["x"], trials[4])
     assert float(rec["move"]) == 0.5 * 0.5 * 0.5
     assert hist["move"][1] == 0.5 and hist["move"][2] == 0.125
+    # Iterations 3 and 4 were evaluated at the first try: the move limit regrows by
+    # move_regrow = 2 up to mma.move = 0.5.
+    np.testing.assert_array_equal(hist["move"][3:5], [0.25, 0.5])
+    assert set(hist["move"][5:]) <= {0.5}
     # The failed trial designs never appear as accepted iterates.
     accepted = [load_iteration(tmp_path, k)["x"] for k in range(res.iterations)]
     assert not any(np.array_equal(a, trials[2]) or np.array_equal(a, trials[3])
@@ -127,6 +131,42 @@ def test_failed_evaluation_steps_back_and_shrinks_move(tmp_path, caplog):
     assert res.converged
     assert abs(res.f0 - TOY_F_STAR) / TOY_F_STAR < 1e-8
     assert res.n_failed_total == 2
+
+
+def test_move_regrow_one_keeps_the_reduced_move_limit(tmp_path):
+    """move_regrow = 1: the old rule, a reduced move limit stays reduced."""
+    calls = {"n": 0}
+
+    def flaky(x):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise EvaluationFailed("diverged")
+        return toy(x)
+
+    run_mma(flaky, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=8, move_regrow=1.0), tmp_path)
+    hist = read_history(tmp_path)
+    np.testing.assert_array_equal(hist["move"], [0.5, 0.5] + [0.25] * 6)
+
+
+def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
+    """A settings.json without move_regrow (written before it existed) resumes with the
+    requested value and a warning; any other difference is still refused."""
+    import json
+
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
+    path = tmp_path / "settings.json"
+    old = json.loads(path.read_text())
+    old.pop("move_regrow")
+    path.write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="settings or bounds differ"):
+        run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5, move_shrink=0.25), tmp_path,
+                resume=True)
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+        res = run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5), tmp_path, resume=True)
+    assert res.iterations == 5
+    assert any("predates the driver settings move_regrow" in r.getMessage()
+               and "move_regrow = 2.0" in r.getMessage() for r in caplog.records)
+    assert json.loads(path.read_text())["move_regrow"] == 2.0
 
 
 def test_gives_up_after_consecutive_failures(tmp_path, caplog):
@@ -156,6 +196,7 @@ def test_failure_at_start_design(tmp_path):
 @pytest.mark.parametrize("kwargs,name", [
     (dict(max_iter=0), "max_iter"), (dict(max_failures=0), "max_failures"),
     (dict(step_back=1.0), "step_back"), (dict(move_shrink=0.0), "move_shrink"),
+    (dict(move_regrow=0.5), "move_regrow"), (dict(move_regrow=11.0), "move_regrow"),
 ])
 def test_bad_run_settings(kwargs, name):
     with pytest.raises(ValueError, match=name):
