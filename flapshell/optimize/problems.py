@@ -300,7 +300,7 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     """Driver settings used for the paper problems (scaled as in the module docstring).
 
     ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
-    next design close to converged ones), ``kkt_tol = 1e-4``, ``f_tol = 1e-5`` with ``x_tol =
+    next design close to converged ones), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol =
     1e-3`` (0.002 mm), ``feas_tol = 1e-4``; the forward solves are converged to 1e-6, so tighter
     tolerances would chase solver noise. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.

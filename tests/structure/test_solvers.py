@@ -107,6 +107,14 @@ def test_newton_failure_reports_step_and_history():
     assert "load step 1" in str(err.value)
 
 
+def test_gen_alpha_step_rejects_backtrack_growth_below_one():
+    model = vs._strip(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)
+    state = solvers.initial_state(model)
+    with pytest.raises(ValueError, match=r"backtrack_growth = 0.5 must be >= 1"):
+        solvers.gen_alpha_step(model, state, 0.01, params=solvers.gen_alpha_parameters(0.5),
+                               backtrack_growth=0.5)
+
+
 def test_follower_load_auto_jacobian_converges_quadratically():
     """A follower (normal-to-element-0) tip load with the jax.jacfwd load Jacobian: Newton keeps
     quadratic convergence (the last residual ratios drop fast)."""
