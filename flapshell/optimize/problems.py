@@ -801,6 +801,9 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
         "iterations": result.iterations, "converged": result.converged,
         "stop_reason": result.reason,
         "n_failed_evaluations": int(read_history(ckpt)["n_failed"].sum()),
+        # The history counts the failures of completed iterations; the log also holds those of
+        # an attempt the driver gave up on (max_failures in a row) before a resume.
+        "n_failed_evaluations_logged": sum(bool(r.get("failed")) for r in evals),
         "stress": {"max_von_mises_Pa": verified["max_von_mises_Pa"],
                    "last_cycle_max_von_mises_Pa": vm_last,
                    "baseline_max_von_mises_Pa": baseline.max_von_mises_Pa,

@@ -207,6 +207,20 @@ def test_resume_of_another_problem_is_refused_before_any_work(tmp_path):
     assert (fp.calls, fp.forward_calls) == calls
 
 
+def test_failures_of_an_abandoned_attempt_are_counted_after_a_resume(tmp_path):
+    """Five failures in a row make the driver give up; the resumed run's summary counts them
+    from the evaluation log (the history only holds completed iterations)."""
+    with pytest.raises(OptimizationFailed, match="5 consecutive failed evaluations"):
+        optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40,
+                      evaluate=FakePhysics(fail_calls={4, 5, 6, 7, 8}).evaluate,
+                      forward=FakePhysics().forward)
+    fp = FakePhysics()
+    s = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40, resume=True,
+                      evaluate=fp.evaluate, forward=fp.forward).summary
+    assert s["converged"]
+    assert s["n_failed_evaluations"] == 0 and s["n_failed_evaluations_logged"] == 5
+
+
 def test_failed_evaluation_steps_back_and_is_reported(tmp_path, caplog):
     fp = FakePhysics(fail_calls={4})
     with caplog.at_level(logging.WARNING):
@@ -214,6 +228,7 @@ def test_failed_evaluation_steps_back_and_is_reported(tmp_path, caplog):
                             evaluate=fp.evaluate, forward=fp.forward)
     s = out.summary
     assert s["converged"] and s["n_failed_evaluations"] == 1
+    assert s["n_failed_evaluations_logged"] == 1
     assert "evaluation failed (NewtonConvergenceError" in caplog.text
     assert "stepping back" in caplog.text
     conv = np.genfromtxt(tmp_path / "run" / "convergence.csv", delimiter=",", names=True)
