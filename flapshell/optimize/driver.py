@@ -249,11 +249,12 @@ def _settings_record(settings: RunSettings, xmin, xmax) -> dict:
     return d
 
 
-def _check_stored_settings(path: Path, record: dict) -> None:
+def _check_stored_settings(path: Path, record: dict, n_done: int) -> None:
     """Refuse a resume whose settings or bounds differ from those stored at ``path``.
 
     A checkpoint written before a driver setting existed (``move_regrow``) lacks its key; it
-    resumes with the setting's requested value, and a warning says from which iteration on.
+    resumes with the setting's requested value, and a warning says from which iteration on
+    (``n_done``, the number of completed iterations).
     """
     stored = json.loads(path.read_text())
     current = json.loads(json.dumps(record))
@@ -262,8 +263,8 @@ def _check_stored_settings(path: Path, record: dict) -> None:
         raise ValueError(f"resume: settings or bounds differ from those stored in {path}")
     if added:
         logger.warning(
-            "resume: %s predates the driver settings %s; the resumed iterations use %s",
-            path, ", ".join(added), ", ".join(f"{k} = {current[k]!r}" for k in added))
+            "resume: %s predates the driver settings %s; iterations from %d on use %s",
+            path, ", ".join(added), n_done, ", ".join(f"{k} = {current[k]!r}" for k in added))
 
 
 def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
@@ -321,7 +322,7 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     if resume:
         settings_path = out_dir / "settings.json"
         if settings_path.exists():
-            _check_stored_settings(settings_path, record)
+            _check_stored_settings(settings_path, record, len(existing))
         for _, p in existing:
             with np.load(p) as data:
                 records.append({k: data[k].copy() for k in data.files})
@@ -370,11 +371,10 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
                     settings.step_back, state.move, move,
                 )
                 state = replace(state, x=x_trial, move=move)
-        if n_failed == 0 and state.move < settings.mma.move:
+        if n_failed == 0 and state.move < settings.mma.move and settings.move_regrow > 1.0:
             move = min(settings.mma.move, state.move * settings.move_regrow)
-            if move != state.move:
-                logger.info("iteration %d: move limit %.3g -> %.3g (evaluated at the first try)",
-                            state.iteration, state.move, move)
+            logger.info("iteration %d: move limit %.3g -> %.3g (evaluated at the first try)",
+                        state.iteration, state.move, move)
             state = replace(state, move=move)
         new_state, info = mma_update(state, f0, df0dx, fval, dfdx, (xmin, xmax), settings.mma)
         rec = {

@@ -1,5 +1,6 @@
 """Tests of the MMA driver (flapshell.optimize.driver): checkpoints, resume, failures, inputs."""
 
+import json
 import logging
 
 import numpy as np
@@ -151,8 +152,6 @@ def test_move_regrow_one_keeps_the_reduced_move_limit(tmp_path):
 def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
     """A settings.json without move_regrow (written before it existed) resumes with the
     requested value and a warning; any other difference is still refused."""
-    import json
-
     run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
     path = tmp_path / "settings.json"
     old = json.loads(path.read_text())
@@ -165,7 +164,8 @@ def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
         res = run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5), tmp_path, resume=True)
     assert res.iterations == 5
     assert any("predates the driver settings move_regrow" in r.getMessage()
-               and "move_regrow = 2.0" in r.getMessage() for r in caplog.records)
+               and "iterations from 3 on use move_regrow = 2.0" in r.getMessage()
+               for r in caplog.records)
     assert json.loads(path.read_text())["move_regrow"] == 2.0
 
 
