@@ -35,7 +35,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     """``flapshell optimize``: one of the paper's problems for one case."""
     from flapshell.cli import build_config
 
-    from .problems import optimize_case
+    from .problems import describe_active, optimize_case
 
     out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}"
     try:
@@ -60,8 +60,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     for key, label, scale in (("mass_kg", "mass (g)", 1e3), ("CT_ave", "CT_ave", 1.0),
                               ("CP_ave", "CP_ave", 1.0), ("eta", "eta", 1.0)):
         print(f"{label:>18} {b[key] * scale:12.6g} {o[key] * scale:12.6g} {100 * r[key]:+8.2f}%")
-    print(f"{'active':>18} {', '.join(s['active_constraints']) or 'none'} "
-          f"(within {100 * s['active_tolerance']:g} % of the limit); KKT {s['kkt_residual']:.2e}")
+    print(f"{'active':>18} {describe_active(s)} (within {100 * s['active_tolerance']:g} % of the "
+          f"limit, multiplier > {s['kkt_tol']:g}); KKT {s['kkt_residual']:.2e}")
     print(f"{'peak von Mises':>18} {o['max_von_mises_Pa'] / 1e6:.1f} MPa over the run, "
           f"{s['stress']['last_cycle_max_von_mises_Pa'] / 1e6:.1f} MPa in the last cycle "
           f"(limit {s['stress']['limit_Pa'] / 1e6:.0f} MPa)")

@@ -69,7 +69,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "PROBLEMS", "Problem", "get_problem", "PaperRow", "PAPER_TABLE_2", "PAPER_TABLE_3",
-    "paper_row", "STRESS_LIMIT_PA", "ACTIVE_TOL", "VERIFY_TOL", "Baseline", "uniform_mass",
+    "paper_row", "STRESS_LIMIT_PA", "ACTIVE_TOL", "VERIFY_TOL", "constraint_activity",
+    "describe_active", "Baseline", "uniform_mass",
     "element_mass_gradient", "run_baseline", "default_evaluate", "default_forward", "paper_run_settings",
     "MMAEvaluate", "OptimizationOutcome", "optimize_case", "read_evaluations", "design_features",
     "thickness_csv_bytes",
@@ -77,10 +78,45 @@ __all__ = [
 
 #: Matrix-cracking stress of carbon-fibre plain weave quoted in section 6 of the paper (Pa).
 STRESS_LIMIT_PA = 80e6
-#: A constraint is reported active when its scaled value ``|g_i|`` is at most this (0.5 % of
-#: ``mass0`` or ``CT0``). The paper's Table 2 masses sit 0.04-0.27 % below ``mass0`` and its
+#: A constraint is at its limit when its scaled value ``|g_i|`` is at most this (0.5 % of
+#: ``mass0`` or ``CT0``), and active when it is also binding (:func:`constraint_activity`). The paper's Table 2 masses sit 0.04-0.27 % below ``mass0`` and its
 #: Table 3 thrusts 0.02-0.05 % above ``CT0`` (case 3, reported inactive: 0.93 %).
 ACTIVE_TOL = 5e-3
+
+
+def constraint_activity(scaled_value: float, multiplier: float, kkt_tol: float) -> tuple[bool, bool]:
+    """``(at_limit, active)`` of one constraint of an optimum.
+
+    ``at_limit``: the scaled value is within :data:`ACTIVE_TOL` of zero (the only test the
+    paper's tables allow, since they give values and no multipliers). ``active``: at the limit
+    *and* binding, i.e. its multiplier exceeds ``kkt_tol``, the stopping rule's KKT tolerance; a
+    smaller multiplier cannot be told from zero at the accuracy to which the optimum satisfies
+    its KKT conditions, so such a constraint only happens to lie near its limit. A NaN multiplier
+    (no subproblem solved yet) leaves the value test alone.
+
+    Parameters
+    ----------
+    scaled_value : float
+        ``g_i`` at the optimum (``<= 0`` feasible).
+    multiplier : float
+        Its Lagrange multiplier from the subproblem whose solution is the optimum; may be NaN.
+    kkt_tol : float
+        The KKT tolerance of the run, >= 0.
+    """
+    at_limit = abs(float(scaled_value)) <= ACTIVE_TOL
+    lam = float(multiplier)
+    return at_limit, bool(at_limit and (math.isnan(lam) or lam > kkt_tol))
+
+
+def describe_active(summary: dict) -> str:
+    """The active constraints of an optimization summary in words, e.g. ``"thrust"``, with any
+    constraint at its limit that does not bind named after them:
+    ``"thrust; mass at its limit, not binding (multiplier 4.0e-07)"``."""
+    cons = summary.get("constraints", [])
+    text = ", ".join(c["name"] for c in cons if c["active"]) or "none"
+    loose = [f"{c['name']} at its limit, not binding (multiplier {c['multiplier']:.1e})"
+             for c in cons if c.get("at_limit", c["active"]) and not c["active"]]
+    return "; ".join([text] + loose)
 #: Relative agreement required between the optimizer's last evaluation and the independent
 #: verification run of the saved thickness file (same forward solver: round-off expected).
 VERIFY_TOL = 1e-6
@@ -766,8 +802,10 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
         else:
             c = {"name": "thrust", "expression": "1 - CT_ave / CT0 <= 0", "value": float(ct_opt),
                  "limit": baseline.CT}
-        c.update({"scaled_value": g, "multiplier": float(lam[i]) if i < lam.size else math.nan,
-                  "active": abs(g) <= ACTIVE_TOL, "satisfied": g <= settings.mma.feas_tol})
+        lam_i = float(lam[i]) if i < lam.size else math.nan
+        at_limit, active = constraint_activity(g, lam_i, settings.mma.kkt_tol)
+        c.update({"scaled_value": g, "multiplier": lam_i, "at_limit": at_limit, "active": active,
+                  "satisfied": g <= settings.mma.feas_tol})
         constraints.append(c)
     verified = {k: float(ver[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg", "max_von_mises_Pa")}
     vm_last = float(ver.get("max_von_mises_last_cycle_Pa", math.nan))  # absent in older runs
@@ -796,6 +834,8 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
         "constraints": constraints,
         "active_constraints": [c["name"] for c in constraints if c["active"]],
         "active_tolerance": ACTIVE_TOL,
+        "active_rule": "active = |scaled value| <= active_tolerance and multiplier > kkt_tol; "
+                       "at_limit = the value test alone",
         "feasible": bool(float(last["max_violation"]) <= settings.mma.feas_tol),
         "kkt_residual": result.kkt, "kkt_tol": settings.mma.kkt_tol,
         "iterations": result.iterations, "converged": result.converged,

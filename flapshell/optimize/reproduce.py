@@ -34,7 +34,8 @@ from flapshell.config import CASES, Config, with_overrides
 from .driver import OptimizationFailed
 from .problems import (
     ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, PROBLEMS, STRESS_LIMIT_PA, VERIFY_TOL, PaperRow,
-    _atomic_write, _check_case, _check_resume, _json_default, optimize_case, run_baseline,
+    _atomic_write, _check_case, _check_resume, _json_default, describe_active, optimize_case,
+    run_baseline,
 )
 
 logger = logging.getLogger(__name__)
@@ -402,7 +403,7 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
                     f"{pact} / - | failed: {msg} | - |")
                 continue
             b, o, r = s["baseline"], s["optimum"], s["relative_change"]
-            act = ", ".join(s["active_constraints"]) or "none"
+            act = describe_active(s)
             lines.append(
                 f"| {c} | {row.xmin_mm} | {row.xmax_mm} | {row.mass0_g:g} / {b['mass_kg'] * 1e3:.4g} "
                 f"| {row.CT0:.4f} / {_fmt(b['CT_ave'])} | {row.CP0:.4f} / {_fmt(b['CP_ave'])} "
@@ -414,7 +415,10 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
                 f"| - / {s['stress']['max_von_mises_Pa'] / 1e6:.1f} / "
                 f"{_fmt(s['stress'].get('last_cycle_max_von_mises_Pa', math.nan) / 1e6, '.1f')} |")
     lines += ["", f"A constraint counts as active when it is within {100 * ACTIVE_TOL:g} % of its "
-              "limit (the same test applied to the paper's numbers); the paper's change columns "
+              "limit (the same test applied to the paper's numbers, which give no multipliers) "
+              "and, for flapshell, binds: its multiplier exceeds the KKT tolerance. A flapshell "
+              "constraint within the band whose multiplier does not is named as not binding. "
+              "The paper's change columns "
               "are computed from its table entries. The stress column gives the peak over the whole "
               "run, whose first cycle is the start-up from rest, and over the last (periodic) "
               "cycle."]

@@ -16,8 +16,8 @@ from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, mi
 from flapshell.config import Config, with_overrides
 from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed, load_iteration
 from flapshell.optimize.problems import (
-    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, MMAEvaluate, get_problem, optimize_case,
-    paper_run_settings, read_evaluations, run_baseline, uniform_mass,
+    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, MMAEvaluate, constraint_activity, describe_active,
+    get_problem, optimize_case, paper_run_settings, read_evaluations, run_baseline, uniform_mass,
 )
 from flapshell.runs import read_thickness
 
@@ -110,6 +110,24 @@ def _read(path):
     return (path).read_bytes()
 
 
+def test_an_active_constraint_is_at_its_limit_and_binds():
+    """Activity needs the value within ACTIVE_TOL of the limit and a multiplier above the KKT
+    tolerance; the numbers are those of results/paper case 1 min-power (mass 0.25 % below its
+    limit with multiplier 4e-7, thrust at its limit with multiplier 0.58)."""
+    assert constraint_activity(-2.49e-3, 4.03e-7, 1e-5) == (True, False)
+    assert constraint_activity(-5.8e-7, 0.576, 1e-5) == (True, True)
+    assert constraint_activity(-0.415, 0.3, 1e-5) == (False, False)  # far from the limit
+    assert constraint_activity(-ACTIVE_TOL * 1.01, 0.3, 1e-5) == (False, False)
+    assert constraint_activity(1e-6, float("nan"), 1e-5) == (True, True)  # no multiplier yet
+    summary = {"constraints": [
+        {"name": "mass", "multiplier": 4.03e-7, "at_limit": True, "active": False},
+        {"name": "thrust", "multiplier": 0.576, "at_limit": True, "active": True}]}
+    assert describe_active(summary) == (
+        "thrust; mass at its limit, not binding (multiplier 4.0e-07)")
+    summary["constraints"][1]["active"] = False
+    assert describe_active(summary).startswith("none; mass at its limit")
+
+
 def test_max_thrust_reaches_the_known_optimum(tmp_path):
     fp = FakePhysics()
     out = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40,
@@ -123,7 +141,8 @@ def test_max_thrust_reaches_the_known_optimum(tmp_path):
     np.testing.assert_allclose(out.thickness_m * 1e3, x_ref, atol=0.01)
     assert np.all(out.thickness_m >= 0.3e-3) and np.all(out.thickness_m <= 2e-3)
     (mass,) = s["constraints"]
-    assert mass["satisfied"] and mass["active"] and mass["multiplier"] > 0
+    assert mass["satisfied"] and mass["active"] and mass["at_limit"]
+    assert mass["multiplier"] > s["kkt_tol"]
     assert abs(mass["scaled_value"]) <= 1e-4
     assert s["active_constraints"] == ["mass"] and s["active_tolerance"] == ACTIVE_TOL
     assert s["relative_change"]["CT_ave"] > 0.05
@@ -154,8 +173,10 @@ def test_min_power_has_the_thrust_constraint_active_and_the_mass_inactive(tmp_pa
     assert s["optimum"]["CP_ave"] == pytest.approx(cp_ref, rel=1e-5)
     np.testing.assert_allclose(out.thickness_m * 1e3, x_ref, atol=0.02)
     mass, thrust = s["constraints"]
-    assert mass["satisfied"] and not mass["active"] and mass["scaled_value"] < -0.1
-    assert thrust["satisfied"] and thrust["active"] and thrust["multiplier"] > 0
+    assert mass["satisfied"] and not mass["active"] and not mass["at_limit"]
+    assert mass["scaled_value"] < -0.1
+    assert thrust["satisfied"] and thrust["active"] and thrust["multiplier"] > s["kkt_tol"]
+    assert describe_active(s) == "thrust"
     assert s["optimum"]["CT_ave"] >= s["baseline"]["CT_ave"] * (1 - 1e-4)
     assert s["active_constraints"] == ["thrust"]
     assert s["relative_change"]["CP_ave"] < 0 and s["relative_change"]["eta"] > 0
