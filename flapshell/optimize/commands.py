@@ -20,11 +20,13 @@ PROBLEM_NAMES = ("max-thrust", "min-power")
 
 def _failed_solve_types() -> tuple[type, ...]:
     from flapshell.coupling import CouplingConvergenceError
+    from flapshell.sensitivity.timestep import AdjointConvergenceError
     from flapshell.structure.solvers import NewtonConvergenceError
 
     from .driver import OptimizationFailed
 
-    return (NewtonConvergenceError, CouplingConvergenceError, OptimizationFailed)
+    return (NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError,
+            OptimizationFailed)
 
 
 def _reporter(args: argparse.Namespace):

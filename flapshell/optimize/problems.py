@@ -400,8 +400,10 @@ class MMAEvaluate:
     Returns of ``__call__``: ``f0`` float, ``df0dx`` (n,), ``fval`` (m,), ``dfdx`` (m, n),
     the scaled functions of the module docstring at ``x`` (mm), ``n = n_el``.
 
-    A ``NewtonConvergenceError``/``CouplingConvergenceError`` of the solver, or a non-finite
-    value or gradient, becomes :class:`~flapshell.optimize.driver.EvaluationFailed` (message
+    A ``NewtonConvergenceError``/``CouplingConvergenceError`` of the forward solver, an
+    ``AdjointConvergenceError`` of the gradient's step solves (case 2's thrust run met one at
+    iteration 42 of ``results/paper``: relative residual 1.1e-9 against an acceptance of 1e-9),
+    or a non-finite value or gradient, becomes :class:`~flapshell.optimize.driver.EvaluationFailed` (message
     logged at WARNING and kept in the log file); the driver then steps back.
     """
 
@@ -409,6 +411,7 @@ class MMAEvaluate:
                  log_path: str | Path | None = None,
                  progress: Callable[[str], None] | None = None) -> None:
         from flapshell.coupling import CouplingConvergenceError
+        from flapshell.sensitivity.timestep import AdjointConvergenceError
         from flapshell.structure.solvers import NewtonConvergenceError
 
         self.cfg = cfg
@@ -420,7 +423,7 @@ class MMAEvaluate:
         self.dmass_dt = element_mass_gradient(cfg)  # (n,) kg/m
         self.n = self.dmass_dt.size
         self.n_calls = 0
-        self._failures = (NewtonConvergenceError, CouplingConvergenceError)
+        self._failures = (NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError)
 
     def thickness_m(self, x_mm: np.ndarray) -> np.ndarray:
         """Element thicknesses (n,) m of the design (n,) mm."""

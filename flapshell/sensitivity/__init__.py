@@ -9,6 +9,7 @@ from .adjoint import (
     FUNCTIONS, Evaluation, SweepReport, adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient,
     objective_weights,
 )
+from .timestep import AdjointConvergenceError
 
-__all__ = ["FUNCTIONS", "Evaluation", "SweepReport", "adjoint_gradients", "direct_derivatives", "evaluate",
+__all__ = ["AdjointConvergenceError", "FUNCTIONS", "Evaluation", "SweepReport", "adjoint_gradients", "direct_derivatives", "evaluate",
            "mass_and_gradient", "objective_weights"]

@@ -110,6 +110,17 @@ def _far_masks(r: int, ns: int) -> tuple[np.ndarray, np.ndarray]:
     return far, stream
 
 
+class AdjointConvergenceError(RuntimeError):
+    """The transposed (adjoint) or forward-mode (direct) linear solve of one time step did not
+    reach its tolerance; ``step`` is the time step, ``residual`` the relative residual reached."""
+
+    def __init__(self, step: int, residual: float, iterations: int, tol: float) -> None:
+        super().__init__(f"adjoint/direct linear solve of step {step} did not converge: relative "
+                         f"residual {residual:.2e} after {iterations} GMRES iterations "
+                         f"(tolerance {tol:.0e})")
+        self.step, self.residual, self.iterations, self.tol = step, residual, iterations, tol
+
+
 # --------------------------------------------------------------------- the JAX relations
 @dataclass(frozen=True)
 class StepConstants:
@@ -418,8 +429,7 @@ class StepLinearization:
                              callback_type="pr_norm")
         res = float(np.linalg.norm(matvec(x) - rhs)) / norm_b
         if info != 0 and res > 10 * self.tol:
-            raise RuntimeError(f"adjoint/direct linear solve of step {self.i} did not converge: relative residual "
-                               f"{res:.2e} after {count[0]} GMRES iterations (tolerance {self.tol:.0e})")
+            raise AdjointConvergenceError(self.i, res, count[0], self.tol)
         stats.iterations.append(count[0])
         stats.residuals.append(res)
         return x

@@ -98,8 +98,16 @@ def test_solver_failures_become_evaluation_failed(tmp_path, caplog):
 
     with pytest.raises(EvaluationFailed, match="sub-iterations did not converge at step 3"):
         MMAEvaluate(CFG, "min-power", base, evaluate=coupling_fails, log_path=log)(x)
+
+    def adjoint_fails(cfg, t, **kw):
+        from flapshell.sensitivity import AdjointConvergenceError
+        raise AdjointConvergenceError(91, 1.11e-9, 20, 1e-10)
+
+    with pytest.raises(EvaluationFailed, match="AdjointConvergenceError: adjoint/direct linear "
+                                               "solve of step 91 did not converge"):
+        MMAEvaluate(CFG, "max-thrust", base, evaluate=adjoint_fails, log_path=log)(x)
     recs = read_evaluations(log)
-    assert [r["failed"] for r in recs] == [True, True, True]
+    assert [r["failed"] for r in recs] == [True, True, True, True]
     fun(x)  # the third call succeeds
     assert read_evaluations(log)[-1]["failed"] is False
     with pytest.raises(ValueError, match="64 elements"):

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from flapshell.config import ConfigError, with_overrides
-from flapshell.sensitivity import adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient
+from flapshell.sensitivity import (
+    AdjointConvergenceError, adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient,
+)
 
 from .conftest import coarse_config, coarse_thickness
 
@@ -75,6 +77,14 @@ def test_evaluate_eta_and_mass(coarse_run, gradients, direction, finite_differen
     assert ev.gradients["mass"] @ direction == pytest.approx(finite_differences["mass"], rel=1e-8)
     # values are those of the forward run's summary
     assert ev.values["CT"] == pytest.approx(finite_differences and ev.summary["CT_ave"], rel=0)
+
+
+def test_an_unreachable_step_tolerance_raises_adjoint_convergence_error(coarse_run):
+    """A step solve that cannot reach its tolerance (1e-30, below round-off) is reported with
+    its step and residual, as the type the optimizer treats as a failed evaluation."""
+    with pytest.raises(AdjointConvergenceError, match="solve of step") as err:
+        adjoint_gradients(coarse_run["run"], ("CT",), tol=1e-30)
+    assert err.value.residual > 1e-29 and err.value.tol == 1e-30 and err.value.step >= 0
 
 
 def test_bad_input_is_refused_before_work():
