@@ -79,9 +79,13 @@ __all__ = [
 #: Matrix-cracking stress of carbon-fibre plain weave quoted in section 6 of the paper (Pa).
 STRESS_LIMIT_PA = 80e6
 #: A constraint is at its limit when its scaled value ``|g_i|`` is at most this (0.5 % of
-#: ``mass0`` or ``CT0``), and active when it is also binding (:func:`constraint_activity`). The paper's Table 2 masses sit 0.04-0.27 % below ``mass0`` and its
-#: Table 3 thrusts 0.02-0.05 % above ``CT0`` (case 3, reported inactive: 0.93 %).
+#: ``mass0`` or ``CT0``), and active when it is also binding (:func:`constraint_activity`).
+#: The paper's Table 2 masses sit 0.04-0.27 % below ``mass0`` and its Table 3 thrusts
+#: 0.02-0.05 % above ``CT0`` (case 3, reported inactive: 0.93 %).
 ACTIVE_TOL = 5e-3
+#: Relative agreement required between the optimizer's last evaluation and the independent
+#: verification run of the saved thickness file (same forward solver: round-off expected).
+VERIFY_TOL = 1e-6
 
 
 def constraint_activity(scaled_value: float, multiplier: float, kkt_tol: float) -> tuple[bool, bool]:
@@ -117,9 +121,6 @@ def describe_active(summary: dict) -> str:
     loose = [f"{c['name']} at its limit, not binding (multiplier {c['multiplier']:.1e})"
              for c in cons if c.get("at_limit", c["active"]) and not c["active"]]
     return "; ".join([text] + loose)
-#: Relative agreement required between the optimizer's last evaluation and the independent
-#: verification run of the saved thickness file (same forward solver: round-off expected).
-VERIFY_TOL = 1e-6
 
 
 # ----------------------------------------------------------------------------------------
@@ -403,8 +404,9 @@ class MMAEvaluate:
     A ``NewtonConvergenceError``/``CouplingConvergenceError`` of the forward solver, an
     ``AdjointConvergenceError`` of the gradient's step solves (case 2's thrust run met one at
     iteration 42 of ``results/paper``: relative residual 1.1e-9 against an acceptance of 1e-9),
-    or a non-finite value or gradient, becomes :class:`~flapshell.optimize.driver.EvaluationFailed` (message
-    logged at WARNING and kept in the log file); the driver then steps back.
+    or a non-finite value or gradient, becomes
+    :class:`~flapshell.optimize.driver.EvaluationFailed` (message logged at WARNING and kept in
+    the log file); the driver then steps back.
     """
 
     def __init__(self, cfg: Config, problem: str | Problem, baseline: Baseline, evaluate=None,
