@@ -174,11 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:  # a failed solve: Newton or the coupling, with step and residuals
-        from flapshell.coupling import CouplingConvergenceError
-        from flapshell.structure.solvers import NewtonConvergenceError
+    except RuntimeError as exc:  # a failed solve (Newton, coupling, gradient): step and residuals
+        from flapshell.sensitivity import SOLVE_FAILURES
 
-        if isinstance(exc, (NewtonConvergenceError, CouplingConvergenceError)):
+        if isinstance(exc, SOLVE_FAILURES):
             print(f"error: {exc}", file=sys.stderr)
             return 3
         raise

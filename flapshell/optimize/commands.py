@@ -19,14 +19,11 @@ PROBLEM_NAMES = ("max-thrust", "min-power")
 
 
 def _failed_solve_types() -> tuple[type, ...]:
-    from flapshell.coupling import CouplingConvergenceError
-    from flapshell.sensitivity.timestep import AdjointConvergenceError
-    from flapshell.structure.solvers import NewtonConvergenceError
+    from flapshell.sensitivity import SOLVE_FAILURES
 
     from .driver import OptimizationFailed
 
-    return (NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError,
-            OptimizationFailed)
+    return SOLVE_FAILURES + (OptimizationFailed,)
 
 
 def _reporter(args: argparse.Namespace):

@@ -401,10 +401,9 @@ class MMAEvaluate:
     Returns of ``__call__``: ``f0`` float, ``df0dx`` (n,), ``fval`` (m,), ``dfdx`` (m, n),
     the scaled functions of the module docstring at ``x`` (mm), ``n = n_el``.
 
-    A ``NewtonConvergenceError``/``CouplingConvergenceError`` of the forward solver, an
-    ``AdjointConvergenceError`` of the gradient's step solves (case 2's thrust run met one at
-    iteration 42 of ``results/paper``: relative residual 1.1e-9 against an acceptance of 1e-9),
-    or a non-finite value or gradient, becomes
+    A failed solve (:data:`flapshell.sensitivity.SOLVE_FAILURES`: the shell Newton, the
+    coupling sub-iterations, or a gradient's step solve), or a non-finite value or gradient,
+    becomes
     :class:`~flapshell.optimize.driver.EvaluationFailed` (message logged at WARNING and kept in
     the log file); the driver then steps back.
     """
@@ -412,9 +411,7 @@ class MMAEvaluate:
     def __init__(self, cfg: Config, problem: str | Problem, baseline: Baseline, evaluate=None,
                  log_path: str | Path | None = None,
                  progress: Callable[[str], None] | None = None) -> None:
-        from flapshell.coupling import CouplingConvergenceError
-        from flapshell.sensitivity.timestep import AdjointConvergenceError
-        from flapshell.structure.solvers import NewtonConvergenceError
+        from flapshell.sensitivity import SOLVE_FAILURES
 
         self.cfg = cfg
         self.problem = get_problem(problem)
@@ -425,7 +422,7 @@ class MMAEvaluate:
         self.dmass_dt = element_mass_gradient(cfg)  # (n,) kg/m
         self.n = self.dmass_dt.size
         self.n_calls = 0
-        self._failures = (NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError)
+        self._failures = SOLVE_FAILURES
 
     def thickness_m(self, x_mm: np.ndarray) -> np.ndarray:
         """Element thicknesses (n,) m of the design (n,) mm."""

@@ -6,10 +6,10 @@ direct (forward-mode) method for checks. See :mod:`.adjoint` and :mod:`.timestep
 """
 
 from .adjoint import (
-    FUNCTIONS, Evaluation, SweepReport, adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient,
+    FUNCTIONS, SOLVE_FAILURES, Evaluation, SweepReport, adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient,
     objective_weights,
 )
 from .timestep import AdjointConvergenceError
 
-__all__ = ["AdjointConvergenceError", "FUNCTIONS", "Evaluation", "SweepReport", "adjoint_gradients", "direct_derivatives", "evaluate",
+__all__ = ["AdjointConvergenceError", "FUNCTIONS", "SOLVE_FAILURES", "Evaluation", "SweepReport", "adjoint_gradients", "direct_derivatives", "evaluate",
            "mass_and_gradient", "objective_weights"]

@@ -34,13 +34,20 @@ import scipy.sparse.linalg as spla
 
 from flapshell import enable_x64
 from flapshell.config import Config, ConfigError, with_overrides
+from flapshell.coupling import CouplingConvergenceError
 from flapshell.mesh import wing_mesh
-from flapshell.sensitivity.timestep import SolveStats, StepLinearization, StepRelations
+from flapshell.sensitivity.timestep import (
+    AdjointConvergenceError, SolveStats, StepLinearization, StepRelations,
+)
 from flapshell.structure import solvers
 
 #: functions with gradients: the three linear last-cycle averages, efficiency and mass
 FUNCTIONS = ("CT", "CP", "CL", "eta", "mass")
 LINEAR = ("CT", "CP", "CL")
+#: The failed solves of an evaluation, each naming the time step and the residuals: the shell
+#: Newton, the coupling sub-iterations, and a gradient's step solve. The command line reports
+#: them (exit code 3) and the optimizer counts them as failed evaluations.
+SOLVE_FAILURES = (solvers.NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError)
 
 
 def check_gradient_config(cfg: Config) -> None:

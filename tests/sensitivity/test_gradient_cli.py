@@ -34,3 +34,20 @@ def test_gradient_command_bad_input(tmp_path, capsys):
     assert rc == 2
     assert "force_method" in capsys.readouterr().err
     assert not (tmp_path / "g").exists()
+
+
+def test_gradient_command_reports_a_failed_step_solve_as_exit_3(tmp_path, monkeypatch, capsys):
+    """An adjoint step solve that misses its tolerance is a failed solve like a Newton one: a
+    one-line error naming the step and residual, exit code 3 (not a traceback)."""
+    from flapshell import runs
+    from flapshell.sensitivity import AdjointConvergenceError
+
+    def fails(*args, **kw):
+        raise AdjointConvergenceError(91, 1.11e-9, 20, 1e-10)
+
+    monkeypatch.setattr(runs, "run_gradient", fails)
+    cfg_file = tmp_path / "coarse.toml"
+    cfg_file.write_text(coarse_config().to_toml())
+    rc = main(["gradient", "--config", str(cfg_file), "--out", str(tmp_path / "g"), "--quiet"])
+    assert rc == 3
+    assert "solve of step 91 did not converge: relative residual 1.11e-09" in capsys.readouterr().err
