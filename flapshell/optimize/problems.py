@@ -411,8 +411,6 @@ class MMAEvaluate:
     def __init__(self, cfg: Config, problem: str | Problem, baseline: Baseline, evaluate=None,
                  log_path: str | Path | None = None,
                  progress: Callable[[str], None] | None = None) -> None:
-        from flapshell.sensitivity import SOLVE_FAILURES
-
         self.cfg = cfg
         self.problem = get_problem(problem)
         self.baseline = baseline
@@ -422,7 +420,6 @@ class MMAEvaluate:
         self.dmass_dt = element_mass_gradient(cfg)  # (n,) kg/m
         self.n = self.dmass_dt.size
         self.n_calls = 0
-        self._failures = SOLVE_FAILURES
 
     def thickness_m(self, x_mm: np.ndarray) -> np.ndarray:
         """Element thicknesses (n,) m of the design (n,) mm."""
@@ -442,6 +439,8 @@ class MMAEvaluate:
         return EvaluationFailed(message)
 
     def __call__(self, x_mm):
+        from flapshell.sensitivity import SOLVE_FAILURES
+
         x = np.array(x_mm, dtype=float)
         if x.shape != (self.n,):
             raise ValueError(f"design has shape {x.shape}; the mesh has {self.n} elements")
@@ -451,7 +450,7 @@ class MMAEvaluate:
         t = self.thickness_m(x)
         try:
             ev = evaluate(self.cfg, t, case=self.cfg.case, functions=p.functions)
-        except self._failures as exc:
+        except SOLVE_FAILURES as exc:
             raise self._fail(x, f"{type(exc).__name__}: {exc}") from exc
         ct, cp = float(ev.values["CT"]), float(ev.values["CP"])
         eta = float(ev.values.get("eta", ct / cp if cp else math.nan))
