@@ -30,6 +30,19 @@ def _positive_int(name: str):
     return parse
 
 
+def _open_unit_float(name: str):
+    """argparse type: a float in (0, 1), e.g. a solver tolerance."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not 0.0 < v < 1.0:
+            raise argparse.ArgumentTypeError(f"{name} must lie in (0, 1), got {v:g}")
+        return v
+    return parse
+
+
 def build_config(args: argparse.Namespace) -> Config:
     """The run config: defaults (paper Table 1), then --config FILE, then command-line flags."""
     cfg = Config.from_toml(args.config) if args.config else Config()

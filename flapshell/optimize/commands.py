@@ -41,7 +41,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         cfg = build_config(args)
         res = optimize_case(cfg, args.case, args.problem, out, max_iter=args.max_iter,
                             resume=args.resume, evaluate=args.evaluate_fn,
-                            progress=_reporter(args), forward=args.forward_fn)
+                            progress=_reporter(args), forward=args.forward_fn,
+                            solver_tol=args.gradient_solver_tol)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -111,7 +112,7 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     ``evaluate``/``forward`` replace the adjoint evaluator and the forward runner (tests);
     the defaults are :func:`flapshell.sensitivity.evaluate` and ``run_flexible``.
     """
-    from flapshell.cli import _positive_int
+    from flapshell.cli import _open_unit_float, _positive_int
 
     o = subparsers.add_parser(
         "optimize", help="optimize the thickness distribution (paper Eq. 28 or 29) with MMA")
@@ -124,6 +125,11 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     o.add_argument("--resume", action="store_true",
                    help="continue the optimization checkpointed in --out")
     o.add_argument("--out", help="run folder (default results/optimize/case<N>-<problem>)")
+    o.add_argument("--gradient-solver-tol", type=_open_unit_float("--gradient-solver-tol"),
+                   metavar="TOL",
+                   help="Newton and coupling tolerance of the gradient evaluations, in (0, 1) "
+                        "(default: the config's; on --resume, the run's; another value applies "
+                        "from the next iteration and is recorded)")
     o.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
     o.add_argument("--quiet", action="store_true", help="no progress output")
     o.set_defaults(func=cmd_optimize, evaluate_fn=evaluate, forward_fn=forward)

@@ -58,7 +58,9 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     Top: the objective in physical units (``CT_ave`` for max-thrust, ``CP_ave`` for min-power)
     with its baseline value. Middle: the constraint functions as ratios to their limits
     (``mass / mass0`` and, for min-power, ``CT_ave / CT0``), feasible side below/above 1.
-    Bottom: KKT residual and maximum violation (log scale).
+    Bottom: KKT residual and maximum violation (log scale). A dashed line marks an iteration
+    from which the gradient evaluations used another solver tolerance
+    (``gradient_solver_tol`` column, when present).
     """
     it = np.asarray(conv["iteration"])
     fig = Figure(figsize=(6.5, 7.5))
@@ -83,6 +85,12 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
         ax[2].semilogy(it[pos], viol[pos], "x", label="max violation (scaled)")
     ax[2].set_ylabel("residual")
     ax[2].set_xlabel("MMA iteration")
+    tol = np.asarray(conv.get("gradient_solver_tol", []), dtype=float)
+    for k in np.flatnonzero(tol[1:] != tol[:-1]) + 1:  # the solver tolerance changed
+        for a in ax:
+            a.axvline(it[k] - 0.5, color="C3", ls="--", lw=0.8)
+        ax[2].annotate(f"solver tol {tol[k]:g}", (it[k] - 0.5, 0.95), xycoords=("data", "axes fraction"),
+                       color="C3", fontsize=7, ha="right", va="top", rotation=90)
     for a in ax:
         a.grid(alpha=0.3)
         if a.get_legend_handles_labels()[0]:

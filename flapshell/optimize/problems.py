@@ -62,7 +62,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flapshell.config import CASES, Config
-from .driver import _atomic_write_bytes as _atomic_write, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
+from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
 from .mma import MMASettings
 
 logger = logging.getLogger(__name__)
@@ -347,6 +347,41 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     return RunSettings(mma=mma, max_iter=max_iter)
 
 
+def with_solver_tol(cfg: Config, tol: float) -> Config:
+    """``cfg`` with ``solver.newton_tol = solver.coupling_tol = tol`` (0 < tol < 1).
+
+    Why an optimization may need it: at thin-root designs the shell's Newton matrix is
+    ill-conditioned (condition number ~1e11), and states converged to the default 1e-6 can
+    give design gradients wrong by a factor of two (docs/optimize.md, "Gradient outliers").
+    """
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0.0 < tol < 1.0:
+        raise ValueError(f"solver_tol = {tol!r} must be a number in (0, 1)")
+    return replace(cfg, solver=replace(cfg.solver, newton_tol=float(tol),
+                                       coupling_tol=float(tol)))
+
+
+def _tolerance_schedule(cfg: Config, stored: list | None, n_done: int,
+                        solver_tol: float | None) -> list[dict]:
+    """Solver tolerances of the gradient evaluations by iteration: ``[{"from_iteration",
+    "newton_tol", "coupling_tol"}, ...]``. A resume keeps the stored last entry unless
+    ``solver_tol`` asks for another tolerance, which then applies from iteration ``n_done``."""
+    schedule = [dict(e) for e in stored] if stored else [
+        {"from_iteration": 0, "newton_tol": cfg.solver.newton_tol,
+         "coupling_tol": cfg.solver.coupling_tol}]
+    if solver_tol is None:
+        return schedule
+    tol = float(solver_tol)
+    last = schedule[-1]
+    if (last["newton_tol"], last["coupling_tol"]) == (tol, tol):
+        return schedule
+    entry = {"from_iteration": int(n_done), "newton_tol": tol, "coupling_tol": tol}
+    if last["from_iteration"] == n_done:  # no iteration ran with the previous entry
+        schedule[-1] = entry
+    else:
+        schedule.append(entry)
+    return schedule
+
+
 # ----------------------------------------------------------------------------------------
 # The evaluate(x) of run_mma
 # ----------------------------------------------------------------------------------------
@@ -397,7 +432,6 @@ class MMAEvaluate:
         ``evaluations.jsonl`` to append one record per evaluation to (failed ones included).
     progress : callable, optional
         Called with one line of text per evaluation.
-
     Returns of ``__call__``: ``f0`` float, ``df0dx`` (n,), ``fval`` (m,), ``dfdx`` (m, n),
     the scaled functions of the module docstring at ``x`` (mm), ``n = n_el``.
 
@@ -482,6 +516,8 @@ class MMAEvaluate:
         vm = summary.get("max_von_mises_Pa", math.nan)
         rec = {"call": self.n_calls, "x_sha1": _x_key(x), "failed": False, "CT_ave": ct,
                "CP_ave": cp, "eta": eta, "mass_kg": mass, "max_von_mises_Pa": float(vm),
+               "newton_tol": self.cfg.solver.newton_tol,
+               "coupling_tol": self.cfg.solver.coupling_tol,
                "forward_time_s": float(getattr(ev, "forward_time", math.nan)),
                "adjoint_time_s": float(getattr(ev, "adjoint_time", math.nan))}
         if self.log_path is not None:
@@ -540,15 +576,18 @@ def _check_resume(ckpt: Path, resume: bool) -> None:
                          "out_dir")
 
 
-def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of) -> dict:
-    """Per-iteration values in physical units, from the checkpoints and the evaluation log."""
+def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of,
+                       schedule: list[dict]) -> dict:
+    """Per-iteration values in physical units, from the checkpoints and the evaluation log;
+    ``gradient_solver_tol``: the Newton tolerance of the iteration's evaluation (``schedule``,
+    :func:`_tolerance_schedule`)."""
     hist = read_history(ckpt)
     evals = {r["x_sha1"]: r for r in read_evaluations(ckpt / "evaluations.jsonl")
              if not r.get("failed")}
     cols: dict[str, list] = {k: [] for k in (
         "iteration", "objective_scaled", "CT_ave", "CP_ave", "eta", "mass_g", "mass_ratio",
         "CT_ratio", "CP_ratio", "max_von_mises_MPa", "max_violation", "kkt", "rel_change",
-        "step", "move", "n_failed")}
+        "step", "move", "n_failed", "gradient_solver_tol")}
     for k, it in enumerate(hist["iteration"]):
         rec = load_iteration(ckpt, int(it))
         x, f0, fval = rec["x"], float(rec["f0"]), np.atleast_1d(rec["fval"])
@@ -568,6 +607,8 @@ def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of
         for key in ("max_violation", "kkt", "rel_change", "step", "move"):
             vals[key] = float(hist[key][k])
         vals["n_failed"] = int(hist["n_failed"][k])
+        vals["gradient_solver_tol"] = float(
+            [e for e in schedule if e["from_iteration"] <= int(it)][-1]["newton_tol"])
         for key, v in vals.items():
             cols[key].append(v)
     return cols
@@ -599,7 +640,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                   max_iter: int = 50, resume: bool = False, evaluate=None,
                   progress: Callable[[str], None] | None = None, *,
                   forward: Forward | None = None, baseline: Baseline | None = None,
-                  settings: RunSettings | None = None) -> OptimizationOutcome:
+                  settings: RunSettings | None = None,
+                  solver_tol: float | None = None) -> OptimizationOutcome:
     """Solve the paper's Eq. (28) or (29) for one boundary-condition case with MMA.
 
     Parameters
@@ -628,6 +670,13 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         default: :func:`run_baseline` into ``out_dir/baseline``.
     settings : RunSettings, optional
         Default :func:`paper_run_settings` with ``max_iter``.
+    solver_tol : float, optional
+        Newton and coupling tolerance of the gradient evaluations (:class:`MMAEvaluate`),
+        in (0, 1); default: those of ``cfg.solver`` for a new run, the run's stored ones on a
+        resume. On a resume another value applies from the next iteration on, and
+        ``checkpoint/problem.json`` and the summary record from which iteration
+        (``gradient_solver_tolerances``); the baseline and the verification run keep
+        ``cfg.solver``.
 
     Returns
     -------
@@ -650,6 +699,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     p = get_problem(problem)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
+    if solver_tol is not None:
+        with_solver_tol(cfg, solver_tol)  # checks the value
     cfg = replace(cfg, case=case)
     if baseline is not None and (baseline.case != case or baseline.summary.get("config")
                                  != _jsonable_config(cfg)):
@@ -667,6 +718,10 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
+    n_done = len(_iteration_files(ckpt)) if resume else 0
+    schedule = _tolerance_schedule(cfg, (stored_problem or {}).get("gradient_solver_tolerances"),
+                                   n_done, solver_tol)
+    tols = schedule[-1]
     from flapshell.mesh import clamped_nodes, wing_mesh
 
     mesh = wing_mesh(cfg.wing)
@@ -696,9 +751,18 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         baseline = run_baseline(cfg, out_dir / "baseline", forward=forward, progress=progress)
     t_baseline = time.perf_counter() - t0
     rec = _problem_record(cfg, p, baseline)
-    if stored_problem is not None and stored_problem != json.loads(json.dumps(rec)):
+    if stored_problem is not None and {k: v for k, v in stored_problem.items()
+                                       if k != "gradient_solver_tolerances"} != json.loads(
+                                           json.dumps(rec)):
         raise ValueError(f"resume: the baseline (mass0, CT0, CP0) differs from the one stored in "
                          f"{ckpt / 'problem.json'}")
+    before = _tolerance_schedule(cfg, (stored_problem or {}).get("gradient_solver_tolerances"),
+                                 n_done, None)[-1]
+    if n_done and before != tols:
+        say(f"resume: gradient evaluations from iteration {n_done} on use newton_tol = "
+            f"{tols['newton_tol']:g}, coupling_tol = {tols['coupling_tol']:g} (before: "
+            f"{before['newton_tol']:g}, {before['coupling_tol']:g})")
+    rec["gradient_solver_tolerances"] = schedule
     ckpt.mkdir(parents=True, exist_ok=True)
     _atomic_write(ckpt / "problem.json", json.dumps(rec, indent=1).encode())
     say(f"case {case}, {p.name} (Eq. {p.equation}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
@@ -707,8 +771,10 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
 
     # MMA.
     t0 = time.perf_counter()
-    fun = MMAEvaluate(cfg, p, baseline, evaluate=evaluate, log_path=ckpt / "evaluations.jsonl",
-                      progress=progress)
+    eval_cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tols["newton_tol"],
+                                           coupling_tol=tols["coupling_tol"]))
+    fun = MMAEvaluate(eval_cfg, p, baseline, evaluate=evaluate,
+                      log_path=ckpt / "evaluations.jsonl", progress=progress)
     result = run_mma(fun, np.full(mesh.n_elements, x0_mm), xmin, xmax, settings, ckpt,
                      resume=resume)
     t_opt = time.perf_counter() - t0
@@ -721,7 +787,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     _atomic_write(out_dir / "thickness.csv", thickness_csv_bytes(cfg, t_opt_m))
     shutil.copyfile(ckpt / "history.csv", out_dir / ".history.csv.tmp")
     os.replace(out_dir / ".history.csv.tmp", out_dir / "history.csv")
-    conv = _convergence_table(ckpt, p, baseline, fun.mass_kg)
+    conv = _convergence_table(ckpt, p, baseline, fun.mass_kg, schedule)
     names = list(conv)
     _atomic_write(out_dir / "convergence.csv",
                   _csv_bytes(names, [list(r) for r in zip(*(conv[k] for k in names))]))
@@ -750,6 +816,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     t_ver = time.perf_counter() - t0
 
     summary = _summary(cfg, p, baseline, result, ckpt, fun, t_file, ver, settings, mesh)
+    summary["gradient_solver_tolerances"] = schedule
     from . import figures
 
     figures.plot_convergence(conv, p.name, baseline.CT, baseline.CP, out_dir / ".convergence.png",

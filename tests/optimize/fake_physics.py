@@ -91,6 +91,8 @@ class FakePhysics:
     calls: int = 0
     forward_calls: int = 0
     requested: list = field(default_factory=list)
+    tolerances: list = field(default_factory=list)  # (newton_tol, coupling_tol) per evaluation
+    forward_tolerances: list = field(default_factory=list)
 
     def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
                  progress=None):
@@ -98,6 +100,7 @@ class FakePhysics:
 
         self.calls += 1
         self.requested.append(tuple(functions))
+        self.tolerances.append((cfg.solver.newton_tol, cfg.solver.coupling_tol))
         if self.calls == self.interrupt_call:
             raise Interrupted()
         if self.calls in self.fail_calls:
@@ -117,6 +120,7 @@ class FakePhysics:
     def forward(self, cfg, thickness, out):
         """Write a ``flapshell simulate``-like results folder with synthetic histories."""
         self.forward_calls += 1
+        self.forward_tolerances.append((cfg.solver.newton_tol, cfg.solver.coupling_tol))
         x = np.asarray(thickness) * 1e3
         ct, cp, _, _ = ct_cp(cfg, x)
         n = cfg.time.n_steps

@@ -48,6 +48,22 @@ def test_optimize_command_writes_the_run_folder(tmp_path, coarse, capsys):
     rc = run(["optimize", "--case", "1", "--problem", "min-power", "--max-iter", "31",
               "--config", coarse, "--out", str(out), "--quiet", "--resume"], fp)
     assert rc == 0
+    assert set(fp.tolerances) == {(1e-6, 1e-6)}
+
+
+def test_optimize_command_gradient_solver_tol(tmp_path, coarse, capsys):
+    fp = FakePhysics()
+    rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "2",
+              "--config", coarse, "--out", str(tmp_path / "run"), "--quiet",
+              "--gradient-solver-tol", "1e-9"], fp)
+    assert rc == 0 and fp.tolerances == [(1e-9, 1e-9)] * 2
+    for bad, needle in (("2", "--gradient-solver-tol must lie in (0, 1), got 2"),
+                        ("tight", "--gradient-solver-tol must be a number, got 'tight'")):
+        with pytest.raises(SystemExit) as e:
+            run(["optimize", "--case", "1", "--problem", "max-thrust", "--out",
+                 str(tmp_path / "bad"), "--gradient-solver-tol", bad], fp)
+        assert e.value.code == 2 and needle in capsys.readouterr().err
+    assert fp.calls == 2 and not (tmp_path / "bad").exists()
 
 
 @pytest.mark.parametrize("argv, needle", [

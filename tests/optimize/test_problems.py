@@ -221,6 +221,53 @@ def test_resume_through_optimize_case_is_bit_for_bit(tmp_path):
     assert strip(ref.summary) == strip(res.summary)
 
 
+def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_path):
+    """A resume with another solver_tol evaluates the next iterations at it (the baseline and the
+    verification run keep the config's); the schedule is in problem.json, the summary, the
+    evaluation log and convergence.csv, and a later resume without solver_tol keeps it."""
+    settings = paper_run_settings(kkt_tol=0.0, f_tol=0.0)
+    run = tmp_path / "run"
+    fp = FakePhysics()
+    optimize_case(CFG, 1, "max-thrust", run, max_iter=3, evaluate=fp.evaluate,
+                  forward=fp.forward, settings=settings)
+    assert fp.tolerances == [(1e-6, 1e-6)] * 3
+    fp2 = FakePhysics()
+    res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True, evaluate=fp2.evaluate,
+                        forward=fp2.forward, settings=settings, solver_tol=1e-10)
+    assert fp2.tolerances == [(1e-10, 1e-10)] * 2
+    assert fp2.forward_tolerances == [(1e-6, 1e-6)]  # the verification run
+    expected = [{"from_iteration": 0, "newton_tol": 1e-6, "coupling_tol": 1e-6},
+                {"from_iteration": 3, "newton_tol": 1e-10, "coupling_tol": 1e-10}]
+    assert res.summary["gradient_solver_tolerances"] == expected
+    assert json.loads((run / "checkpoint" / "problem.json").read_text())[
+        "gradient_solver_tolerances"] == expected
+    conv = np.genfromtxt(run / "convergence.csv", delimiter=",", names=True)
+    assert conv["gradient_solver_tol"].tolist() == [1e-6] * 3 + [1e-10] * 2
+    fp3 = FakePhysics()
+    optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True, evaluate=fp3.evaluate,
+                  forward=fp3.forward, settings=settings)
+    assert fp3.tolerances == [(1e-10, 1e-10)]
+    recs = read_evaluations(run / "checkpoint" / "evaluations.jsonl")
+    assert [(r["newton_tol"], r["coupling_tol"]) for r in recs] == (
+        [(1e-6, 1e-6)] * 3 + [(1e-10, 1e-10)] * 3)
+
+
+def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
+    fp = FakePhysics()
+    res = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
+                        forward=fp.forward, solver_tol=1e-9)
+    assert fp.tolerances == [(1e-9, 1e-9)] * 2
+    assert fp.forward_tolerances == [(1e-6, 1e-6)] * 2  # baseline and verification
+    assert res.summary["gradient_solver_tolerances"] == [
+        {"from_iteration": 0, "newton_tol": 1e-9, "coupling_tol": 1e-9}]
+    for bad in (0.0, 1.0, -1e-8, True, "1e-8"):
+        fp = FakePhysics()
+        with pytest.raises(ValueError, match=r"solver_tol = .* must be a number in \(0, 1\)"):
+            optimize_case(CFG, 1, "max-thrust", tmp_path / "bad", max_iter=2,
+                          evaluate=fp.evaluate, forward=fp.forward, solver_tol=bad)
+        assert fp.calls == fp.forward_calls == 0 and not (tmp_path / "bad").exists()
+
+
 def test_resume_of_another_problem_is_refused_before_any_work(tmp_path):
     fp = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
