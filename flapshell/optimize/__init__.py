@@ -9,11 +9,11 @@ from .driver import (
 )
 from .mma import (
     MMAInfo, MMASettings, MMAState, SubproblemResult, kkt_residual, mma_init, mma_update,
-    solve_subproblem,
+    solve_subproblem, stationarity_residual,
 )
 
 __all__ = [
     "EvaluationFailed", "MMAInfo", "MMAResult", "MMASettings", "MMAState", "OptimizationFailed",
     "RunSettings", "SubproblemResult", "kkt_residual", "load_iteration", "mma_init", "mma_update",
-    "read_history", "run_mma", "solve_subproblem",
+    "read_history", "run_mma", "solve_subproblem", "stationarity_residual",
 ]

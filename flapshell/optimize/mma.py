@@ -46,6 +46,7 @@ __all__ = [
     "mma_update",
     "solve_subproblem",
     "kkt_residual",
+    "stationarity_residual",
 ]
 
 
@@ -561,6 +562,83 @@ def kkt_residual(x, y, z, lam, xsi, eta, mu, zet, s, xmin, xmax, df0dx, fval, df
         lam * s,
     ])
     return float(np.linalg.norm(r)), float(np.max(np.abs(r)))
+
+
+def _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax):
+    """Weighted residual rows and signs of :func:`stationarity_residual` at ``lam``."""
+    r = df0dx + dfdx.T @ lam
+    d = np.where(r > 0.0, x - xmin, xmax - x)
+    return r, d, np.sqrt(d**2 / (1.0 + d**2))
+
+
+def stationarity_residual(x, df0dx, fval, dfdx, xmin, xmax, lam0=None,
+                          max_rounds: int = 50) -> tuple[float, np.ndarray]:
+    """KKT residual of ``min f0 s.t. f_i <= 0, xmin <= x <= xmax`` at ``x`` with the
+    multipliers that make it smallest, and those multipliers.
+
+    :func:`kkt_residual` uses the multipliers of the MMA subproblem whose solution is ``x``,
+    which lag the iterate: while the iterates still move (or a variable oscillates near a
+    bound) that residual can stay large at a point that is nearly stationary. This measure asks
+    instead whether *any* multipliers make ``x`` a KKT point. With ``r = df0dx + dfdx^T lam``
+    it is::
+
+        min over lam >= 0, xsi >= 0, eta >= 0 of
+            |r - xsi + eta|^2 + |xsi (x - xmin)|^2 + |eta (xmax - x)|^2
+            + |lam max(-fval, 0)|^2 + |max(fval, 0)|^2
+
+    the same components as :func:`kkt_residual` with ``y = z = 0``. The bound multipliers
+    minimise in closed form, leaving per variable ``r_j^2 d_j^2 / (1 + d_j^2)`` with ``d_j`` the
+    distance to the bound that ``-r_j`` points at (zero for a variable held at its bound by
+    its gradient). The rest is convex and piecewise quadratic in ``lam``; it is minimised
+    exactly by non-negative least squares on the sign pattern of ``r``, repeated until the
+    pattern no longer changes (at that fixed point the minimiser of the piece satisfies the
+    optimality conditions of the whole function).
+
+    Parameters
+    ----------
+    x, df0dx, xmin, xmax : ndarray, shape (n,)
+    fval : ndarray, shape (m,)
+    dfdx : ndarray, shape (m, n)
+    lam0 : ndarray, shape (m,), optional
+        Start multipliers (e.g. MMA's); default zeros.
+    max_rounds : int
+        Sign-pattern rounds; the best point found is returned if the pattern still changes.
+
+    Returns
+    -------
+    residual : float
+        Euclidean norm of the residual at the best multipliers (an upper bound of its
+        max-norm, the norm of :func:`kkt_residual`).
+    lam : ndarray, shape (m,)
+    """
+    from scipy.optimize import nnls
+
+    x, df0dx, xmin, xmax = (np.asarray(v, dtype=float) for v in (x, df0dx, xmin, xmax))
+    fval = np.atleast_1d(np.asarray(fval, dtype=float))
+    dfdx = np.asarray(dfdx, dtype=float).reshape(fval.size, x.size)
+    slack = np.maximum(-fval, 0.0)
+    infeas2 = float(np.sum(np.maximum(fval, 0.0)**2))
+
+    def value(lam):
+        r, _, w = _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax)
+        return float(np.sum((w * r)**2) + np.sum((lam * slack)**2)) + infeas2
+
+    lam = np.zeros(fval.size) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
+    best_lam, best = lam.copy(), value(lam)
+    pattern = None
+    for _ in range(max_rounds):
+        r, _, w = _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax)
+        new_pattern = r > 0.0
+        if pattern is not None and np.array_equal(new_pattern, pattern):
+            break
+        pattern = new_pattern
+        A = np.vstack([w[:, None] * dfdx.T, np.diag(slack)])
+        b = np.concatenate([-w * df0dx, np.zeros(fval.size)])
+        lam, _ = nnls(A, b)
+        v = value(lam)
+        if v < best:
+            best_lam, best = lam.copy(), v
+    return math.sqrt(best), best_lam
 
 
 # ---------------------------------------------------------------------------------------------

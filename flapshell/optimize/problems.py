@@ -63,7 +63,7 @@ import numpy as np
 
 from flapshell.config import CASES, Config
 from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
-from .mma import MMASettings
+from .mma import MMASettings, stationarity_residual
 
 logger = logging.getLogger(__name__)
 
@@ -338,8 +338,10 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
 
     ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
     next design close to converged ones), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol =
-    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; the forward solves are converged to 1e-6, so tighter
-    tolerances would chase solver noise. ``mma_overrides`` replace any
+    1e-3`` (0.002 mm), ``feas_tol = 1e-4``. The evaluations use the config's solver tolerances
+    (1e-6) unless :func:`optimize_case` gets ``solver_tol``: at thin-root designs 1e-6 can leave
+    gradients wrong by a factor of two (docs/optimize.md, "Gradient outliers"), and then this
+    ``kkt_tol`` is out of reach. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.
     """
     mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
@@ -577,17 +579,18 @@ def _check_resume(ckpt: Path, resume: bool) -> None:
 
 
 def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of,
-                       schedule: list[dict]) -> dict:
+                       schedule: list[dict], bounds: tuple[float, float]) -> dict:
     """Per-iteration values in physical units, from the checkpoints and the evaluation log;
     ``gradient_solver_tol``: the Newton tolerance of the iteration's evaluation (``schedule``,
-    :func:`_tolerance_schedule`)."""
+    :func:`_tolerance_schedule`); ``stationarity``: the KKT residual with the best multipliers
+    (:func:`~flapshell.optimize.mma.stationarity_residual`) beside MMA's ``kkt``."""
     hist = read_history(ckpt)
     evals = {r["x_sha1"]: r for r in read_evaluations(ckpt / "evaluations.jsonl")
              if not r.get("failed")}
     cols: dict[str, list] = {k: [] for k in (
         "iteration", "objective_scaled", "CT_ave", "CP_ave", "eta", "mass_g", "mass_ratio",
         "CT_ratio", "CP_ratio", "max_von_mises_MPa", "max_violation", "kkt", "rel_change",
-        "step", "move", "n_failed", "gradient_solver_tol")}
+        "step", "move", "n_failed", "gradient_solver_tol", "stationarity")}
     for k, it in enumerate(hist["iteration"]):
         rec = load_iteration(ckpt, int(it))
         x, f0, fval = rec["x"], float(rec["f0"]), np.atleast_1d(rec["fval"])
@@ -609,6 +612,9 @@ def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of
         vals["n_failed"] = int(hist["n_failed"][k])
         vals["gradient_solver_tol"] = float(
             [e for e in schedule if e["from_iteration"] <= int(it)][-1]["newton_tol"])
+        vals["stationarity"] = stationarity_residual(
+            x, rec["df0dx"], fval, rec["dfdx"], np.full(x.size, bounds[0]),
+            np.full(x.size, bounds[1]), lam0=rec.get("state_lam"))[0]
         for key, v in vals.items():
             cols[key].append(v)
     return cols
@@ -787,7 +793,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     _atomic_write(out_dir / "thickness.csv", thickness_csv_bytes(cfg, t_opt_m))
     shutil.copyfile(ckpt / "history.csv", out_dir / ".history.csv.tmp")
     os.replace(out_dir / ".history.csv.tmp", out_dir / "history.csv")
-    conv = _convergence_table(ckpt, p, baseline, fun.mass_kg, schedule)
+    conv = _convergence_table(ckpt, p, baseline, fun.mass_kg, schedule, (xmin, xmax))
     names = list(conv)
     _atomic_write(out_dir / "convergence.csv",
                   _csv_bytes(names, [list(r) for r in zip(*(conv[k] for k in names))]))
@@ -906,6 +912,13 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
                        "at_limit = the value test alone",
         "feasible": bool(float(last["max_violation"]) <= settings.mma.feas_tol),
         "kkt_residual": result.kkt, "kkt_tol": settings.mma.kkt_tol,
+        "stationarity_residual": stationarity_residual(
+            last["x"], last["df0dx"], np.atleast_1d(last["fval"]), last["dfdx"],
+            np.full(mesh.n_elements, xmin), np.full(mesh.n_elements, xmax),
+            lam0=prev["state_lam"] if prev is not None else None)[0],
+        "stationarity_note": "KKT residual at the last iterate with the multipliers that make it "
+                             "smallest (flapshell.optimize.mma.stationarity_residual); "
+                             "kkt_residual uses MMA's multipliers, which lag the iterate",
         "iterations": result.iterations, "converged": result.converged,
         "stop_reason": result.reason,
         "n_failed_evaluations": int(read_history(ckpt)["n_failed"].sum()),

@@ -12,6 +12,7 @@ import pytest
 
 from flapshell.optimize.mma import (
     MMASettings, MMAState, kkt_residual, mma_init, mma_update, solve_subproblem,
+    stationarity_residual,
 )
 from flapshell.optimize import mma as mma_module
 from mma_problems import (
@@ -114,6 +115,69 @@ def test_kkt_residual_zero_at_exact_beam_optimum():
     args["lam"] = 1.1 * lam
     args["mu"] = c - 1.1 * lam
     assert kkt_residual(xs, **args)[1] > 1e-3
+
+
+def test_stationarity_residual_finds_the_analytic_multiplier_at_the_beam_optimum():
+    """At x* the best multiplier is the analytic lam = 0.0624 x_j^4 / (3 c_j) and the residual
+    vanishes, from any start multiplier; at a design off the optimum it does not."""
+    xs = beam_x_star()
+    _, g, fv, J = beam(xs)
+    lam_exact = 0.0624 * xs[0] ** 4 / (3.0 * BEAM_C[0])
+    for lam0 in (None, [0.0], [10.0]):
+        res, lam = stationarity_residual(xs, g, fv, J, np.ones(5), np.full(5, 10.0), lam0=lam0)
+        assert res < 1e-12
+        assert lam[0] == pytest.approx(lam_exact, rel=1e-10)
+    x = xs.copy()
+    x[2] *= 1.05
+    _, g, fv, J = beam(x)
+    assert stationarity_residual(x, g, fv, J, np.ones(5), np.full(5, 10.0))[0] > 1e-3
+
+
+def test_stationarity_residual_of_bounds_and_inactive_constraints():
+    """min sum (x_j - t_j)^2 on [0, 1] s.t. sum x <= 10 (slack 9.5): a variable pushed into its
+    bound counts nothing, one pushed away from it counts r^2 d^2 / (1 + d^2); the multiplier
+    trades the stationarity of x1, x2 against complementarity, in closed form here."""
+    t = np.array([-0.5, 0.3, 1.4])
+    x = np.array([0.0, 0.3, 0.2])  # x0 at its bound (optimal), x1 optimal, x2 not (t2 > 1)
+    g = 2 * (x - t)
+    fval, dfdx = np.array([x.sum() - 10.0]), np.ones((1, 3))
+    res, lam = stationarity_residual(x, g, fval, dfdx, np.zeros(3), np.ones(3))
+    w1, w2 = (d**2 / (1 + d**2) for d in (x[1], 1.0 - x[2]))  # r1 = lam > 0, r2 < 0
+    lam_exact = -g[2] * w2 / (w2 + w1 + 9.5**2)  # minimiser of (g2+lam)^2 w2 + lam^2 (w1+9.5^2)
+    assert lam[0] == pytest.approx(lam_exact, rel=1e-12)
+    assert res == pytest.approx(np.sqrt((g[2] + lam_exact)**2 * w2
+                                        + lam_exact**2 * (w1 + 9.5**2)), rel=1e-12)
+    # With the constraint off (no constraints at all: m = 0 is not MMA's case), lam = 0 gives
+    # the variable's own term.
+    assert stationarity_residual(x, g, fval, 0 * dfdx, np.zeros(3), np.ones(3))[0] == (
+        pytest.approx(abs(g[2]) * np.sqrt(w2), rel=1e-12))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_stationarity_residual_is_the_minimum_over_the_multipliers(seed):
+    """The sign-pattern NNLS agrees with a brute-force minimisation over lam >= 0 (m = 2)."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(seed)
+    n = 40
+    x = rng.uniform(0.0, 1.0, n)
+    x[:8] = 0.0
+    x[8:12] = 1.0
+    g, J = rng.normal(size=n), rng.normal(size=(2, n))
+    fval = np.array([-0.01, 0.0])
+    res, lam = stationarity_residual(x, g, fval, J, np.zeros(n), np.ones(n))
+
+    def f(lm):
+        r = g + J.T @ lm
+        d = np.where(r > 0, x, 1.0 - x)
+        return np.sum(r**2 * d**2 / (1 + d**2)) + (lm[0] * 0.01) ** 2
+
+    brute = min(minimize(f, l0, bounds=[(0, None)] * 2, method="L-BFGS-B",
+                         options={"ftol": 1e-15, "gtol": 1e-12}).fun
+                for l0 in ([0, 0], [1, 1], [5, 0], [0, 5], [3, 3]))
+    assert res**2 <= brute * (1 + 1e-9) + 1e-15
+    assert res**2 == pytest.approx(brute, rel=1e-6)
+    assert np.all(lam >= 0)
 
 
 def _random_subproblem(n, m, seed):

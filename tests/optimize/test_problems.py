@@ -168,6 +168,13 @@ def test_max_thrust_reaches_the_known_optimum(tmp_path):
     assert conv[0].startswith("iteration,objective_scaled,CT_ave,CP_ave,eta,mass_g")
     assert len(conv) == s["iterations"] + 1
     assert not list(d.rglob("*.tmp")) and not list(d.glob(".*"))
+    # The best-multiplier KKT residual: large at the uniform start (the mass constraint is
+    # active there too, but the thrust gradient is not parallel to the mass gradient), small at
+    # the optimum.
+    table = np.genfromtxt(d / "convergence.csv", delimiter=",", names=True)
+    assert table["stationarity"][0] > 1e-2
+    assert table["stationarity"][-1] == pytest.approx(s["stationarity_residual"], rel=1e-12)
+    assert s["stationarity_residual"] <= 1e-4
 
 
 def test_min_power_has_the_thrust_constraint_active_and_the_mass_inactive(tmp_path):
@@ -178,6 +185,7 @@ def test_min_power_has_the_thrust_constraint_active_and_the_mass_inactive(tmp_pa
     x_ref = min_power_optimum(CFG, 0.15, 2.0)
     cp_ref = ct_cp(CFG, x_ref)[1]
     assert s["converged"] and s["kkt_residual"] <= s["kkt_tol"]
+    assert s["stationarity_residual"] <= s["kkt_tol"]
     assert s["optimum"]["CP_ave"] == pytest.approx(cp_ref, rel=1e-5)
     np.testing.assert_allclose(out.thickness_m * 1e3, x_ref, atol=0.02)
     mass, thrust = s["constraints"]
