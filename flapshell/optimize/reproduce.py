@@ -176,11 +176,22 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     return summary
 
 
+def _tolerance_note(s: dict) -> str:
+    """``; gradients at solver tol T from iteration K`` for each change of the run's gradient
+    solver tolerance (empty when it never changed)."""
+    sched = s.get("gradient_solver_tolerances") or []
+    own = (s.get("config") or {}).get("solver", {}).get("newton_tol")
+    changed = [e for k, e in enumerate(sched) if k > 0 or e["newton_tol"] != own]
+    return "".join(f"; gradients at solver tol {e['newton_tol']:g} from iteration "
+                   f"{e['from_iteration']}" for e in changed)
+
+
 def _run_digest(s: dict) -> dict:
     if "failed" in s:
         return s
     return {k: s[k] for k in ("case", "problem", "baseline", "optimum", "relative_change",
-                              "active_constraints", "kkt_residual", "iterations", "converged",
+                              "active_constraints", "kkt_residual", "stationarity_residual",
+                              "gradient_solver_tolerances", "iterations", "converged",
                               "stop_reason", "n_failed_evaluations", "stress", "timing")} | {
         "verification_agrees": s["verification"]["agrees"]}
 
@@ -386,7 +397,8 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
         lines += ["", f"## {title}", "",
                   "| case | x_min (mm) | x_max (mm) | mass0 (g) | C_T0 | C_P0 | mass (g) | C_T,ave "
                   "| C_P,ave | change C_T | change C_P | change eta | active constraints | "
-                  "flapshell: iterations, KKT, converged | peak von Mises, whole run / last "
+                  "flapshell: iterations, KKT (best multipliers), converged | peak von Mises, "
+                  "whole run / last "
                   "cycle (MPa) |",
                   "|" + "---|" * 15]
         for c in meta["cases"]:
@@ -411,7 +423,8 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
                 f"| {row.CP:.4f} / {_fmt(o['CP_ave'])} | {_pct(pch['CT'])} / {_pct(r['CT_ave'])} "
                 f"| {_pct(pch['CP'])} / {_pct(r['CP_ave'])} | {_pct(pch['eta'])} / "
                 f"{_pct(r['eta'])} | {pact} / {act} | {s['iterations']}, "
-                f"{s['kkt_residual']:.1e}, {'yes' if s['converged'] else 'no'} "
+                f"{s['kkt_residual']:.1e} ({s.get('stationarity_residual', math.nan):.1e}), "
+                f"{'yes' if s['converged'] else 'no'}{_tolerance_note(s)} "
                 f"| - / {s['stress']['max_von_mises_Pa'] / 1e6:.1f} / "
                 f"{_fmt(s['stress'].get('last_cycle_max_von_mises_Pa', math.nan) / 1e6, '.1f')} |")
     lines += ["", f"A constraint counts as active when it is within {100 * ACTIVE_TOL:g} % of its "
@@ -421,7 +434,11 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
               "The paper's change columns "
               "are computed from its table entries. The stress column gives the peak over the whole "
               "run, whose first cycle is the start-up from rest, and over the last (periodic) "
-              "cycle."]
+              "cycle. KKT is MMA's residual at the last iterate (the stopping rule, with the "
+              "multipliers of the subproblem that produced it); in brackets the residual with "
+              "the multipliers that make it smallest (flapshell.optimize.mma."
+              "stationarity_residual). A solver tolerance named in that column is the one the "
+              "gradient evaluations used from the iteration given on (the config's before)."]
     # Baseline offsets (computed).
     offs = {}
     for c in meta["cases"]:

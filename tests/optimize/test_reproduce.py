@@ -45,6 +45,9 @@ def test_reproduce_writes_tables_figures_and_checks(tmp_path):
             assert f"{row.CT:.4f} / " in text and f"{row.CP:.4f} / " in text
     for key, r in s["runs"].items():
         assert f"{r['optimum']['CT_ave']:.4f} |" in text, key
+        assert (f"{r['kkt_residual']:.1e} ({r['stationarity_residual']:.1e}), "
+                f"{'yes' if r['converged'] else 'no'} |") in text, key
+    assert "gradients at solver tol" not in text  # the config's tolerance throughout
     checks = {c["claim"]: c for c in s["checks"]}
     mass_thrust = checks["mass constraint active for every thrust optimum (Eq. 28)"]
     assert mass_thrust["paper_holds"] and mass_thrust["flapshell_holds"] and mass_thrust["agrees"]
@@ -101,3 +104,16 @@ def test_tables_markdown_without_results_shows_the_paper():
     text = tables_markdown({}, meta, [])
     assert "| 2 | 0.3 | 2.0 | 7 / - | 0.4008 / - |" in text
     assert "not run" in text
+
+
+def test_tables_name_a_changed_gradient_solver_tolerance():
+    from flapshell.optimize.reproduce import _tolerance_note
+
+    cfg = {"solver": {"newton_tol": 1e-6}}
+    first = {"from_iteration": 0, "newton_tol": 1e-6, "coupling_tol": 1e-6}
+    later = {"from_iteration": 75, "newton_tol": 1e-10, "coupling_tol": 1e-10}
+    assert _tolerance_note({"config": cfg, "gradient_solver_tolerances": [first]}) == ""
+    assert _tolerance_note({"config": cfg, "gradient_solver_tolerances": [first, later]}) == (
+        "; gradients at solver tol 1e-10 from iteration 75")
+    assert _tolerance_note({"config": cfg, "gradient_solver_tolerances": [
+        {**later, "from_iteration": 0}]}) == "; gradients at solver tol 1e-10 from iteration 0"
