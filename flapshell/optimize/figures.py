@@ -58,7 +58,8 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     Top: the objective in physical units (``CT_ave`` for max-thrust, ``CP_ave`` for min-power)
     with its baseline value. Middle: the constraint functions as ratios to their limits
     (``mass / mass0`` and, for min-power, ``CT_ave / CT0``), feasible side below/above 1.
-    Bottom: KKT residual and maximum violation (log scale). A dashed line marks an iteration
+    Bottom: KKT residual (MMA's, and with the best multipliers when the ``stationarity``
+    column is present) and maximum violation (log scale). A dashed line marks an iteration
     from which the gradient evaluations used another solver tolerance
     (``gradient_solver_tol`` column, when present).
     """
@@ -79,6 +80,10 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     finite = np.isfinite(kkt) & (kkt > 0)
     if finite.any():
         ax[2].semilogy(it[finite], kkt[finite], "o-", ms=3, label="KKT residual")
+    stat = np.asarray(conv.get("stationarity", []), dtype=float)
+    if stat.size == it.size and (shown := np.isfinite(stat) & (stat > 0)).any():
+        ax[2].semilogy(it[shown], stat[shown], ".-", ms=2, lw=0.8,
+                       label="KKT residual, best multipliers")
     viol = np.asarray(conv["max_violation"], dtype=float)
     pos = viol > 0
     if pos.any():
