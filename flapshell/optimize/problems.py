@@ -362,6 +362,11 @@ def with_solver_tol(cfg: Config, tol: float) -> Config:
                                        coupling_tol=float(tol)))
 
 
+def _tolerances_at(schedule: list[dict], iteration: int) -> dict:
+    """The entry of :func:`_tolerance_schedule`'s list that applies at ``iteration``."""
+    return [e for e in schedule if e["from_iteration"] <= iteration][-1]
+
+
 def _tolerance_schedule(cfg: Config, stored: list | None, n_done: int,
                         solver_tol: float | None) -> list[dict]:
     """Solver tolerances of the gradient evaluations by iteration: ``[{"from_iteration",
@@ -610,8 +615,7 @@ def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of
         for key in ("max_violation", "kkt", "rel_change", "step", "move"):
             vals[key] = float(hist[key][k])
         vals["n_failed"] = int(hist["n_failed"][k])
-        vals["gradient_solver_tol"] = float(
-            [e for e in schedule if e["from_iteration"] <= int(it)][-1]["newton_tol"])
+        vals["gradient_solver_tol"] = float(_tolerances_at(schedule, int(it))["newton_tol"])
         vals["stationarity"] = stationarity_residual(
             x, rec["df0dx"], fval, rec["dfdx"], np.full(x.size, bounds[0]),
             np.full(x.size, bounds[1]), lam0=rec.get("state_lam"))[0]
@@ -681,8 +685,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         in (0, 1); default: those of ``cfg.solver`` for a new run, the run's stored ones on a
         resume. On a resume another value applies from the next iteration on, and
         ``checkpoint/problem.json`` and the summary record from which iteration
-        (``gradient_solver_tolerances``); the baseline and the verification run keep
-        ``cfg.solver``.
+        (``gradient_solver_tolerances``). The baseline keeps ``cfg.solver``; the verification
+        run uses the tolerances of the last iteration's evaluation.
 
     Returns
     -------
@@ -805,9 +809,15 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     t_file = read_thickness(out_dir / "thickness.csv", mesh.n_elements)
     if not np.array_equal(t_file, t_opt_m):
         raise RuntimeError("thickness.csv does not read back the optimal design exactly")
+    # At the solver tolerances of the optimizer's last evaluation, so that it reproduces its
+    # values to VERIFY_TOL.
+    last_tols = _tolerances_at(schedule, result.iterations - 1)
+    ver_cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=last_tols["newton_tol"],
+                                          coupling_tol=last_tols["coupling_tol"]))
+    ver_config = _jsonable_config(ver_cfg)
     marker = ckpt / "verification.json"  # reuse on a resume of a finished run
     stored = json.loads(marker.read_text()) if marker.is_file() else {}
-    if (stored.get("x_sha1") == _x_key(result.x) and stored.get("config") == rec["config"]
+    if (stored.get("x_sha1") == _x_key(result.x) and stored.get("config") == ver_config
             and (out_dir / "optimum" / "summary.json").is_file()):
         ver = stored["summary"]
         say(f"case {case}, {p.name}: verification run of this design reused from "
@@ -816,8 +826,9 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         say(f"case {case}, {p.name}: verification forward run of thickness.csv -> "
             f"{out_dir / 'optimum'}")
         fwd = default_forward if forward is None else forward
-        ver = json.loads(json.dumps(fwd(cfg, t_file, out_dir / "optimum"), default=_json_default))
-        _atomic_write(marker, json.dumps({"x_sha1": _x_key(result.x), "config": rec["config"],
+        ver = json.loads(json.dumps(fwd(ver_cfg, t_file, out_dir / "optimum"),
+                                    default=_json_default))
+        _atomic_write(marker, json.dumps({"x_sha1": _x_key(result.x), "config": ver_config,
                                           "summary": ver}, default=_json_default).encode())
     t_ver = time.perf_counter() - t0
 

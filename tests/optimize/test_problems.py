@@ -230,9 +230,10 @@ def test_resume_through_optimize_case_is_bit_for_bit(tmp_path):
 
 
 def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_path):
-    """A resume with another solver_tol evaluates the next iterations at it (the baseline and the
-    verification run keep the config's); the schedule is in problem.json, the summary, the
-    evaluation log and convergence.csv, and a later resume without solver_tol keeps it."""
+    """A resume with another solver_tol evaluates the next iterations at it (the baseline keeps
+    the config's; the verification uses the last evaluation's); the schedule is in
+    problem.json, the summary, the evaluation log and convergence.csv, and a later resume
+    without solver_tol keeps it."""
     settings = paper_run_settings(kkt_tol=0.0, f_tol=0.0)
     run = tmp_path / "run"
     fp = FakePhysics()
@@ -243,7 +244,7 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True, evaluate=fp2.evaluate,
                         forward=fp2.forward, settings=settings, solver_tol=1e-10)
     assert fp2.tolerances == [(1e-10, 1e-10)] * 2
-    assert fp2.forward_tolerances == [(1e-6, 1e-6)]  # the verification run
+    assert fp2.forward_tolerances == [(1e-10, 1e-10)]  # the verification, as the evaluations
     expected = [{"from_iteration": 0, "newton_tol": 1e-6, "coupling_tol": 1e-6},
                 {"from_iteration": 3, "newton_tol": 1e-10, "coupling_tol": 1e-10}]
     assert res.summary["gradient_solver_tolerances"] == expected
@@ -255,9 +256,18 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True, evaluate=fp3.evaluate,
                   forward=fp3.forward, settings=settings)
     assert fp3.tolerances == [(1e-10, 1e-10)]
+    # A resume of the finished run that asks for another tolerance runs no iteration: the
+    # last evaluation's tolerance still applies, and the verification is reused.
+    fp4 = FakePhysics()
+    s4 = optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True, evaluate=fp4.evaluate,
+                       forward=fp4.forward, settings=settings, solver_tol=1e-8).summary
+    assert fp4.calls == 0 and fp4.forward_calls == 0
+    assert s4["gradient_solver_tolerances"][-1] == {"from_iteration": 6, "newton_tol": 1e-8,
+                                                    "coupling_tol": 1e-8}
     recs = read_evaluations(run / "checkpoint" / "evaluations.jsonl")
     assert [(r["newton_tol"], r["coupling_tol"]) for r in recs] == (
         [(1e-6, 1e-6)] * 3 + [(1e-10, 1e-10)] * 3)
+    assert s4["verification"]["agrees"]
 
 
 def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
@@ -265,7 +275,7 @@ def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
     res = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
                         forward=fp.forward, solver_tol=1e-9)
     assert fp.tolerances == [(1e-9, 1e-9)] * 2
-    assert fp.forward_tolerances == [(1e-6, 1e-6)] * 2  # baseline and verification
+    assert fp.forward_tolerances == [(1e-6, 1e-6), (1e-9, 1e-9)]  # baseline, verification
     assert res.summary["gradient_solver_tolerances"] == [
         {"from_iteration": 0, "newton_tol": 1e-9, "coupling_tol": 1e-9}]
     for bad in (0.0, 1.0, -1e-8, True, "1e-8"):
