@@ -575,6 +575,21 @@ def _problem_record(cfg: Config, problem: Problem, baseline: Baseline) -> dict:
             "mass0_kg": baseline.mass_kg, "CT0": baseline.CT, "CP0": baseline.CP}
 
 
+def _baseline_folder(cfg: Config, out_dir: Path) -> Path:
+    """``out_dir/../baseline`` when it holds this config's baseline (the layout of
+    :func:`flapshell.optimize.reproduce.reproduce`, one baseline per case), else
+    ``out_dir/baseline``."""
+    shared = out_dir.parent / "baseline"
+    path = shared / "summary.json"
+    if path.is_file():
+        try:
+            if json.loads(path.read_text()).get("config") == _jsonable_config(cfg):
+                return shared
+        except (json.JSONDecodeError, OSError):
+            pass
+    return out_dir / "baseline"
+
+
 def _check_resume(ckpt: Path, resume: bool) -> None:
     has_iterations = (ckpt / "iterations").is_dir() and any((ckpt / "iterations").iterdir())
     if has_iterations and not resume:
@@ -677,7 +692,9 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         :func:`default_forward` (``run_flexible``). Used for the baseline and the verification.
     baseline : Baseline, optional
         A baseline of the same config and case (e.g. shared by both problems of a case);
-        default: :func:`run_baseline` into ``out_dir/baseline``.
+        default: :func:`run_baseline` into ``out_dir/baseline``, or the folder beside
+        ``out_dir`` (``out_dir/../baseline``, the layout of ``reproduce``) when it holds the
+        baseline of this config.
     settings : RunSettings, optional
         Default :func:`paper_run_settings` with ``max_iter``.
     solver_tol : float, optional
@@ -758,7 +775,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     # Baseline: mass0, CT0, CP0.
     t0 = time.perf_counter()
     if baseline is None:
-        baseline = run_baseline(cfg, out_dir / "baseline", forward=forward, progress=progress)
+        baseline = run_baseline(cfg, _baseline_folder(cfg, out_dir), forward=forward,
+                                progress=progress)
     t_baseline = time.perf_counter() - t0
     rec = _problem_record(cfg, p, baseline)
     if stored_problem is not None and {k: v for k, v in stored_problem.items()

@@ -286,6 +286,22 @@ def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
         assert fp.calls == fp.forward_calls == 0 and not (tmp_path / "bad").exists()
 
 
+def test_a_baseline_beside_the_run_folder_is_reused(tmp_path):
+    """reproduce's layout (case folder with baseline/ and one folder per problem): an optimize
+    call into a problem folder reuses the case's baseline of the same config, and runs its own
+    for another config."""
+    fp = FakePhysics()
+    run_baseline(with_overrides(CFG, case=1), tmp_path / "case1" / "baseline", forward=fp.forward)
+    optimize_case(CFG, 1, "max-thrust", tmp_path / "case1" / "max-thrust", max_iter=2,
+                  evaluate=fp.evaluate, forward=fp.forward)
+    assert fp.forward_calls == 2  # the baseline, then only the verification
+    assert not (tmp_path / "case1" / "max-thrust" / "baseline").exists()
+    other = with_overrides(CFG, time={"n_cycles": 3})
+    optimize_case(other, 1, "min-power", tmp_path / "case1" / "min-power", max_iter=2,
+                  evaluate=fp.evaluate, forward=fp.forward)
+    assert (tmp_path / "case1" / "min-power" / "baseline" / "summary.json").is_file()
+
+
 def test_resume_of_another_problem_is_refused_before_any_work(tmp_path):
     fp = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
