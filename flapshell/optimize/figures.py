@@ -94,8 +94,8 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     for k in np.flatnonzero(tol[1:] != tol[:-1]) + 1:  # the solver tolerance changed
         for a in ax:
             a.axvline(it[k] - 0.5, color="C3", ls="--", lw=0.8)
-        ax[2].annotate(f"solver tol {tol[k]:g}", (it[k] - 0.5, 0.95), xycoords=("data", "axes fraction"),
-                       color="C3", fontsize=7, ha="right", va="top", rotation=90)
+        ax[2].annotate(f"solver tol {tol[k]:g}", (it[k] - 0.5, 0.95), color="C3", fontsize=7,
+                       xycoords=("data", "axes fraction"), ha="right", va="top", rotation=90)
     for a in ax:
         a.grid(alpha=0.3)
         if a.get_legend_handles_labels()[0]:

@@ -565,7 +565,8 @@ def kkt_residual(x, y, z, lam, xsi, eta, mu, zet, s, xmin, xmax, df0dx, fval, df
 
 
 def _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax):
-    """Weighted residual rows and signs of :func:`stationarity_residual` at ``lam``."""
+    """``r`` (stationarity of the Lagrangian), ``d`` (distance to the bound ``-r`` points at)
+    and the weight ``d / sqrt(1 + d^2)`` of :func:`stationarity_residual` at ``lam``."""
     r = df0dx + dfdx.T @ lam
     d = np.where(r > 0.0, x - xmin, xmax - x)
     return r, d, np.sqrt(d**2 / (1.0 + d**2))

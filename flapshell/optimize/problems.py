@@ -349,17 +349,11 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     return RunSettings(mma=mma, max_iter=max_iter)
 
 
-def with_solver_tol(cfg: Config, tol: float) -> Config:
-    """``cfg`` with ``solver.newton_tol = solver.coupling_tol = tol`` (0 < tol < 1).
-
-    Why an optimization may need it: at thin-root designs the shell's Newton matrix is
-    ill-conditioned (condition number ~1e11), and states converged to the default 1e-6 can
-    give design gradients wrong by a factor of two (docs/optimize.md, "Gradient outliers").
-    """
+def _check_solver_tol(tol) -> float:
+    """``solver_tol`` of :func:`optimize_case` as a float in (0, 1), or ValueError."""
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0.0 < tol < 1.0:
         raise ValueError(f"solver_tol = {tol!r} must be a number in (0, 1)")
-    return replace(cfg, solver=replace(cfg.solver, newton_tol=float(tol),
-                                       coupling_tol=float(tol)))
+    return float(tol)
 
 
 def _tolerances_at(schedule: list[dict], iteration: int) -> dict:
@@ -377,7 +371,7 @@ def _tolerance_schedule(cfg: Config, stored: list | None, n_done: int,
          "coupling_tol": cfg.solver.coupling_tol}]
     if solver_tol is None:
         return schedule
-    tol = float(solver_tol)
+    tol = float(solver_tol)  # at thin-root designs 1e-6 can give wrong gradients (docs)
     last = schedule[-1]
     if (last["newton_tol"], last["coupling_tol"]) == (tol, tol):
         return schedule
@@ -439,6 +433,7 @@ class MMAEvaluate:
         ``evaluations.jsonl`` to append one record per evaluation to (failed ones included).
     progress : callable, optional
         Called with one line of text per evaluation.
+
     Returns of ``__call__``: ``f0`` float, ``df0dx`` (n,), ``fval`` (m,), ``dfdx`` (m, n),
     the scaled functions of the module docstring at ``x`` (mm), ``n = n_el``.
 
@@ -727,7 +722,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
     if solver_tol is not None:
-        with_solver_tol(cfg, solver_tol)  # checks the value
+        solver_tol = _check_solver_tol(solver_tol)
     cfg = replace(cfg, case=case)
     if baseline is not None and (baseline.case != case or baseline.summary.get("config")
                                  != _jsonable_config(cfg)):
