@@ -356,6 +356,12 @@ def _check_solver_tol(tol) -> float:
     return float(tol)
 
 
+def _with_tolerances(cfg: Config, entry: dict) -> Config:
+    """``cfg`` with the Newton and coupling tolerances of a schedule entry."""
+    return replace(cfg, solver=replace(cfg.solver, newton_tol=entry["newton_tol"],
+                                       coupling_tol=entry["coupling_tol"]))
+
+
 def _tolerances_at(schedule: list[dict], iteration: int) -> dict:
     """The entry of :func:`_tolerance_schedule`'s list that applies at ``iteration``."""
     return [e for e in schedule if e["from_iteration"] <= iteration][-1]
@@ -794,9 +800,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
 
     # MMA.
     t0 = time.perf_counter()
-    eval_cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tols["newton_tol"],
-                                           coupling_tol=tols["coupling_tol"]))
-    fun = MMAEvaluate(eval_cfg, p, baseline, evaluate=evaluate,
+    fun = MMAEvaluate(_with_tolerances(cfg, tols), p, baseline, evaluate=evaluate,
                       log_path=ckpt / "evaluations.jsonl", progress=progress)
     result = run_mma(fun, np.full(mesh.n_elements, x0_mm), xmin, xmax, settings, ckpt,
                      resume=resume)
@@ -824,9 +828,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         raise RuntimeError("thickness.csv does not read back the optimal design exactly")
     # At the solver tolerances of the optimizer's last evaluation, so that it reproduces its
     # values to VERIFY_TOL.
-    last_tols = _tolerances_at(schedule, result.iterations - 1)
-    ver_cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=last_tols["newton_tol"],
-                                          coupling_tol=last_tols["coupling_tol"]))
+    ver_cfg = _with_tolerances(cfg, _tolerances_at(schedule, result.iterations - 1))
     ver_config = _jsonable_config(ver_cfg)
     marker = ckpt / "verification.json"  # reuse on a resume of a finished run
     stored = json.loads(marker.read_text()) if marker.is_file() else {}
