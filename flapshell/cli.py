@@ -18,29 +18,27 @@ from flapshell.config import FORCE_METHODS, Config, ConfigError, with_overrides
 log = logging.getLogger("flapshell")
 
 
-def _positive_int(name: str):
-    def parse(text: str) -> int:
+def _checked(name: str, convert, kind: str, ok, requirement: str):
+    """argparse type: ``convert(text)`` (else "``name`` must be ``kind``"), then ``ok(value)``
+    (else "``name`` must ``requirement``"), each error naming the flag and the value."""
+    def parse(text: str):
         try:
-            v = int(text)
+            v = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{name} must {requirement}, got {v:g}")
         return v
     return parse
+
+
+def _positive_int(name: str):
+    return _checked(name, int, "an integer", lambda v: v >= 1, "be >= 1")
 
 
 def _open_unit_float(name: str):
-    """argparse type: a float in (0, 1), e.g. a solver tolerance."""
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not 0.0 < v < 1.0:
-            raise argparse.ArgumentTypeError(f"{name} must lie in (0, 1), got {v:g}")
-        return v
-    return parse
+    """A float in (0, 1), e.g. a solver tolerance."""
+    return _checked(name, float, "a number", lambda v: 0.0 < v < 1.0, "lie in (0, 1)")
 
 
 def build_config(args: argparse.Namespace) -> Config:

@@ -564,12 +564,12 @@ def kkt_residual(x, y, z, lam, xsi, eta, mu, zet, s, xmin, xmax, df0dx, fval, df
     return float(np.linalg.norm(r)), float(np.max(np.abs(r)))
 
 
-def _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax):
-    """``r`` (stationarity of the Lagrangian), ``d`` (distance to the bound ``-r`` points at)
-    and the weight ``d / sqrt(1 + d^2)`` of :func:`stationarity_residual` at ``lam``."""
+def _stationarity_terms(lam, x, df0dx, dfdx, xmin, xmax):
+    """``r`` (stationarity of the Lagrangian) and its weight ``d / sqrt(1 + d^2)`` in
+    :func:`stationarity_residual` at ``lam``, ``d`` the distance to the bound ``-r`` points at."""
     r = df0dx + dfdx.T @ lam
     d = np.where(r > 0.0, x - xmin, xmax - x)
-    return r, d, np.sqrt(d**2 / (1.0 + d**2))
+    return r, d / np.sqrt(1.0 + d**2)
 
 
 def stationarity_residual(x, df0dx, fval, dfdx, xmin, xmax, lam0=None,
@@ -621,14 +621,14 @@ def stationarity_residual(x, df0dx, fval, dfdx, xmin, xmax, lam0=None,
     infeas2 = float(np.sum(np.maximum(fval, 0.0)**2))
 
     def value(lam):
-        r, _, w = _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax)
+        r, w = _stationarity_terms(lam, x, df0dx, dfdx, xmin, xmax)
         return float(np.sum((w * r)**2) + np.sum((lam * slack)**2)) + infeas2
 
     lam = np.zeros(fval.size) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
     best_lam, best = lam.copy(), value(lam)
     pattern = None
     for _ in range(max_rounds):
-        r, _, w = _stationarity_terms(lam, x, df0dx, fval, dfdx, xmin, xmax)
+        r, w = _stationarity_terms(lam, x, df0dx, dfdx, xmin, xmax)
         new_pattern = r > 0.0
         if pattern is not None and np.array_equal(new_pattern, pattern):
             break

@@ -285,6 +285,15 @@ def _jsonable_config(cfg: Config) -> Any:
     return json.loads(json.dumps(cfg.to_dict()))
 
 
+def _stored_baseline(cfg: Config, out: Path) -> dict | None:
+    """The summary of the results folder ``out`` if it is a baseline run of ``cfg``."""
+    path = out / "summary.json"
+    if not path.is_file():
+        return None
+    stored = json.loads(path.read_text())
+    return stored if stored.get("config") == _jsonable_config(cfg) else None
+
+
 def run_baseline(cfg: Config, out: str | Path, forward: Forward | None = None,
                  progress: Callable[[str], None] | None = None) -> Baseline:
     """Forward run of the uniform design of ``cfg`` (case ``cfg.case``) into ``out``.
@@ -297,14 +306,10 @@ def run_baseline(cfg: Config, out: str | Path, forward: Forward | None = None,
 
     out = Path(out)
     forward = default_forward if forward is None else forward
-    summary = None
-    path = out / "summary.json"
-    if path.is_file():
-        stored = json.loads(path.read_text())
-        if stored.get("config") == _jsonable_config(cfg):
-            summary = stored
-            logger.info("baseline of case %d reused from %s", cfg.case, out)
-    if summary is None:
+    summary = _stored_baseline(cfg, out)
+    if summary is not None:
+        logger.info("baseline of case %d reused from %s", cfg.case, out)
+    else:
         if progress is not None:
             progress(f"case {cfg.case}: baseline forward run (uniform "
                      f"{cfg.material.thickness * 1e3:.3g} mm) -> {out}")
@@ -581,14 +586,11 @@ def _baseline_folder(cfg: Config, out_dir: Path) -> Path:
     :func:`flapshell.optimize.reproduce.reproduce`, one baseline per case), else
     ``out_dir/baseline``."""
     shared = out_dir.parent / "baseline"
-    path = shared / "summary.json"
-    if path.is_file():
-        try:
-            if json.loads(path.read_text()).get("config") == _jsonable_config(cfg):
-                return shared
-        except (json.JSONDecodeError, OSError):
-            pass
-    return out_dir / "baseline"
+    try:
+        found = _stored_baseline(cfg, shared) is not None
+    except (json.JSONDecodeError, OSError):  # not a results folder: keep out_dir's own
+        found = False
+    return shared if found else out_dir / "baseline"
 
 
 def _check_resume(ckpt: Path, resume: bool) -> None:
@@ -747,8 +749,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
     n_done = len(_iteration_files(ckpt)) if resume else 0
-    schedule = _tolerance_schedule(cfg, (stored_problem or {}).get("gradient_solver_tolerances"),
-                                   n_done, solver_tol)
+    stored_schedule = (stored_problem or {}).get("gradient_solver_tolerances")
+    schedule = _tolerance_schedule(cfg, stored_schedule, n_done, solver_tol)
     tols = schedule[-1]
     from flapshell.mesh import clamped_nodes, wing_mesh
 
@@ -785,8 +787,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                                            json.dumps(rec)):
         raise ValueError(f"resume: the baseline (mass0, CT0, CP0) differs from the one stored in "
                          f"{ckpt / 'problem.json'}")
-    before = _tolerance_schedule(cfg, (stored_problem or {}).get("gradient_solver_tolerances"),
-                                 n_done, None)[-1]
+    before = stored_schedule[-1] if stored_schedule else schedule[0]  # the config's
     if n_done and before != tols:
         say(f"resume: gradient evaluations from iteration {n_done} on use newton_tol = "
             f"{tols['newton_tol']:g}, coupling_tol = {tols['coupling_tol']:g} (before: "
@@ -847,7 +848,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                                           "summary": ver}, default=_json_default).encode())
     t_ver = time.perf_counter() - t0
 
-    summary = _summary(cfg, p, baseline, result, ckpt, fun, t_file, ver, settings, mesh)
+    summary = _summary(cfg, p, baseline, result, ckpt, fun, t_file, ver, settings, mesh,
+                       conv["stationarity"][-1])
     summary["gradient_solver_tolerances"] = schedule
     from . import figures
 
@@ -873,7 +875,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
 
 
 def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
-             fun: MMAEvaluate, t_m: np.ndarray, ver: dict, settings: RunSettings, mesh) -> dict:
+             fun: MMAEvaluate, t_m: np.ndarray, ver: dict, settings: RunSettings, mesh,
+             stationarity: float) -> dict:
     last = load_iteration(ckpt, result.iterations - 1)
     prev = load_iteration(ckpt, result.iterations - 2) if result.iterations >= 2 else None
     lam = np.atleast_1d(prev["state_lam"]) if prev is not None else np.full(len(p.constraints),
@@ -938,10 +941,7 @@ def _summary(cfg, p: Problem, baseline: Baseline, result: MMAResult, ckpt: Path,
                        "at_limit = the value test alone",
         "feasible": bool(float(last["max_violation"]) <= settings.mma.feas_tol),
         "kkt_residual": result.kkt, "kkt_tol": settings.mma.kkt_tol,
-        "stationarity_residual": stationarity_residual(
-            last["x"], last["df0dx"], np.atleast_1d(last["fval"]), last["dfdx"],
-            np.full(mesh.n_elements, xmin), np.full(mesh.n_elements, xmax),
-            lam0=prev["state_lam"] if prev is not None else None)[0],
+        "stationarity_residual": stationarity,
         "stationarity_note": "KKT residual at the last iterate with the multipliers that make it "
                              "smallest (flapshell.optimize.mma.stationarity_residual); "
                              "kkt_residual uses MMA's multipliers, which lag the iterate",
