@@ -42,7 +42,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         res = optimize_case(cfg, args.case, args.problem, out, max_iter=args.max_iter,
                             resume=args.resume, evaluate=args.evaluate_fn,
                             progress=_reporter(args), forward=args.forward_fn,
-                            solver_tol=args.gradient_solver_tol)
+                            solver_tol=args.gradient_solver_tol,
+                            mma_overrides=dict(args.mma) if args.mma else None)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -106,6 +107,28 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mma_setting(text: str) -> tuple[str, object]:
+    """argparse type of ``--mma NAME=VALUE``: a scalar field of MMASettings and a value in its
+    range (checked against the defaults here, against the run's other settings before any
+    solve)."""
+    import dataclasses
+
+    from .mma import MMASettings
+
+    name, sep, value = text.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(MMASettings)}
+    if not sep or name not in fields:
+        raise argparse.ArgumentTypeError(
+            f"--mma takes NAME=VALUE with NAME one of {', '.join(sorted(fields))}; got {text!r}")
+    kind = {"scaling": str, "subproblem_max_newton": int}.get(name, float)
+    try:
+        v = kind(value)
+        MMASettings(**{name: v})
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--mma {name}: {exc}") from None
+    return name, v
+
+
 def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     """Register ``optimize`` and ``reproduce`` on an argparse ``subparsers`` object.
 
@@ -130,6 +153,10 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="Newton and coupling tolerance of the gradient evaluations, in (0, 1) "
                         "(default: the config's; on --resume, the run's; another value applies "
                         "from the next iteration and is recorded)")
+    o.add_argument("--mma", type=_mma_setting, action="append", metavar="NAME=VALUE",
+                   help="replace an MMA setting of the run (repeatable), e.g. asymin=1e-3 "
+                        "(flapshell.optimize.mma.MMASettings; on --resume, from the next "
+                        "iteration on, recorded in the checkpoint and the summary)")
     o.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
     o.add_argument("--quiet", action="store_true", help="no progress output")
     o.set_defaults(func=cmd_optimize, evaluate_fn=evaluate, forward_fn=forward)

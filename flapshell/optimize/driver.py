@@ -7,7 +7,9 @@ returned state.
 Checkpoint format (``out_dir``)
 -------------------------------
 ``settings.json``
-    The :class:`RunSettings` and bounds of the run (a resume with other settings is refused).
+    The bounds ``xmin``, ``xmax`` of the run and its :class:`RunSettings` as ``segments``:
+    ``[{"from_iteration": 0, ...}, {"from_iteration": k, ...}, ...]``, one more for each
+    resume that changed the settings (``change_settings``); other bounds are always refused.
 ``iterations/iter_KKKK.npz``
     One file per completed iteration ``K``: ``x`` (the evaluated design), ``f0``, ``df0dx``,
     ``fval``, ``dfdx`` (unscaled functions and gradients at ``x``), ``kkt``, ``rel_change``,
@@ -50,6 +52,8 @@ __all__ = [
     "run_mma",
     "read_history",
     "load_iteration",
+    "stored_settings",
+    "settings_changes",
 ]
 
 
@@ -241,34 +245,97 @@ def _validate_inputs(x0, xmin, xmax) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return x0, xmin, xmax
 
 
-def _settings_record(settings: RunSettings, xmin, xmax) -> dict:
-    d = settings.to_dict()
-    d.pop("max_iter")  # may be raised on resume
-    d["xmin"] = [float(v) for v in xmin]
-    d["xmax"] = [float(v) for v in xmax]
+def _settings_record(settings: RunSettings) -> dict:
+    """The JSON form of ``settings`` stored in a segment of ``settings.json`` (without
+    ``max_iter``, which may be raised on any resume)."""
+    d = json.loads(json.dumps(settings.to_dict()))
+    d.pop("max_iter")
     return d
 
 
-def _check_stored_settings(path: Path, record: dict, n_done: int) -> None:
-    """Refuse a resume whose settings or bounds differ from those stored at ``path``.
-
-    A checkpoint written before a driver setting existed (``move_regrow``) lacks its key; it
-    resumes with the setting's requested value, and a warning says from which iteration on
-    (``n_done``, the number of completed iterations).
-    """
+def _read_settings_file(path: Path) -> tuple[dict, list[dict]]:
+    """``settings.json`` as ``(bounds, segments)``. A file written before settings changes
+    existed holds one flat record; it becomes one segment from iteration 0."""
     stored = json.loads(path.read_text())
-    current = json.loads(json.dumps(record))
-    added = sorted(set(current) - set(stored))
-    if {k: v for k, v in current.items() if k not in added} != stored:
-        raise ValueError(f"resume: settings or bounds differ from those stored in {path}")
+    bounds = {k: stored.pop(k) for k in ("xmin", "xmax")}
+    segments = stored.pop("segments", None) or [{"from_iteration": 0, **stored}]
+    return bounds, segments
+
+
+def _settings_of(segment: dict, max_iter: int) -> RunSettings:
+    """The :class:`RunSettings` of a ``settings.json`` segment (lists become tuples)."""
+    d = {k: v for k, v in segment.items() if k != "from_iteration"}
+    mma = {k: tuple(v) if isinstance(v, list) else v for k, v in d.pop("mma").items()}
+    return RunSettings(mma=MMASettings(**mma), max_iter=max_iter, **d)
+
+
+def stored_settings(out_dir, max_iter: int) -> RunSettings | None:
+    """The settings of the last segment of the run in ``out_dir`` (those a plain resume
+    continues with), with ``max_iter``; None when ``out_dir`` holds no ``settings.json``."""
+    path = Path(out_dir) / "settings.json"
+    return _settings_of(_read_settings_file(path)[1][-1], max_iter) if path.is_file() else None
+
+
+def settings_changes(out_dir) -> list[dict]:
+    """The recorded settings changes of the run in ``out_dir``, oldest first:
+    ``[{"from_iteration": k, "changed": {"mma.asymin": [0.01, 0.001], ...}}, ...]``."""
+    path = Path(out_dir) / "settings.json"
+    if not path.is_file():
+        return []
+    segments = _read_settings_file(path)[1]
+    return [{"from_iteration": b["from_iteration"], "changed": _changed(a, b)}
+            for a, b in zip(segments, segments[1:])]
+
+
+def _flat(record: dict) -> dict:
+    out = {f"mma.{k}": v for k, v in record.get("mma", {}).items()}
+    out.update({k: v for k, v in record.items() if k not in ("mma", "from_iteration")})
+    return out
+
+
+def _changed(old: dict, new: dict) -> dict:
+    """``{name: [old, new]}`` of the settings that differ (None for one that is missing)."""
+    a, b = _flat(old), _flat(new)
+    return {k: [a.get(k), b.get(k)] for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+
+def _resume_segments(path: Path, bounds: dict, record: dict, n_done: int,
+                     change_settings: bool) -> list[dict]:
+    """The settings segments of a run resumed after ``n_done`` completed iterations.
+
+    Other bounds are always refused (they make another problem). Other settings are refused
+    unless ``change_settings``; then they apply from iteration ``n_done`` on, as a new
+    segment. A setting missing from the stored record (written before the setting existed,
+    e.g. ``move_regrow``) is taken with the requested value from ``n_done`` on, with a
+    warning.
+    """
+    stored_bounds, segments = _read_settings_file(path)
+    if stored_bounds != bounds:
+        raise ValueError(f"resume: the bounds xmin, xmax differ from those stored in {path}")
+    changed = _changed(segments[-1], record)
+    added = sorted(k for k, (old, _) in changed.items() if old is None)
+    other = sorted(k for k in changed if k not in added)
+    if other and not change_settings:
+        raise ValueError(
+            f"resume: settings {', '.join(other)} differ from those stored in {path}; pass "
+            f"change_settings=True to apply them from iteration {n_done} on")
+    if not changed:
+        return segments
+    if other:
+        logger.warning("resume: settings changed from iteration %d on: %s", n_done, ", ".join(
+            f"{k} {changed[k][0]!r} -> {changed[k][1]!r}" for k in other))
     if added:
         logger.warning(
             "resume: %s predates the driver settings %s; iterations from %d on use %s",
-            path, ", ".join(added), n_done, ", ".join(f"{k} = {current[k]!r}" for k in added))
+            path, ", ".join(added), n_done, ", ".join(f"{k} = {changed[k][1]!r}" for k in added))
+    entry = {"from_iteration": int(n_done), **record}
+    if segments[-1]["from_iteration"] == n_done:  # no iteration ran with the last segment
+        return segments[:-1] + [entry]
+    return segments + [entry]
 
 
 def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
-            resume: bool = False) -> MMAResult:
+            resume: bool = False, change_settings: bool = False) -> MMAResult:
     """Run MMA to convergence, writing every completed iteration to ``out_dir``.
 
     Parameters
@@ -287,6 +354,13 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
         Continue from the last completed iteration in ``out_dir``; the resumed iterates equal
         those of an uninterrupted run bit for bit. ``x0`` must still be given (its shape is
         checked) but the design comes from the checkpoint.
+    change_settings : bool
+        On a resume, let ``settings`` differ from the stored ones (the bounds may not). They
+        apply from the next iteration ``k`` on: its failure handling, MMA step and stopping
+        test (the design evaluated at ``k`` is the last step's under the old settings).
+        ``settings.json`` records each change as a segment ``{"from_iteration": k, ...}``
+        (:func:`settings_changes`); within a segment a resume is still bit for bit. A
+        converged run is finished and does not resume.
 
     Returns
     -------
@@ -296,7 +370,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     ------
     ValueError
         On bad inputs (bounds, start design, settings, gradient shapes) or an inconsistent
-        resume (different settings or bounds, or existing iterations without ``resume``).
+        resume (other bounds; other settings without ``change_settings``; existing
+        iterations without ``resume``).
     OptimizationFailed
         After ``settings.max_failures`` consecutive failed evaluations, or a failure of the
         very first evaluation (no accepted design to step back to).
@@ -316,13 +391,16 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     out_dir = Path(out_dir)
     iter_dir = out_dir / "iterations"
     iter_dir.mkdir(parents=True, exist_ok=True)
-    record = _settings_record(settings, xmin, xmax)
+    record = _settings_record(settings)
+    bounds = {"xmin": [float(v) for v in xmin], "xmax": [float(v) for v in xmax]}
+    segments = [{"from_iteration": 0, **record}]
     existing = _iteration_files(out_dir)
     records: list[dict] = []
     if resume:
         settings_path = out_dir / "settings.json"
         if settings_path.exists():
-            _check_stored_settings(settings_path, record, len(existing))
+            segments = _resume_segments(settings_path, bounds, record, len(existing),
+                                        change_settings)
         for _, p in existing:
             with np.load(p) as data:
                 records.append({k: data[k].copy() for k in data.files})
@@ -339,7 +417,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
                 return _result(last, out_dir, 0)
     elif existing:
         raise ValueError(f"out_dir {out_dir} already holds iterations; pass resume=True")
-    _atomic_write_bytes(out_dir / "settings.json", json.dumps(record, indent=1).encode())
+    _atomic_write_bytes(out_dir / "settings.json",
+                        json.dumps({**bounds, "segments": segments}, indent=1).encode())
 
     n_failed_total = 0
     info: MMAInfo | None = None

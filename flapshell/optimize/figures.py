@@ -52,7 +52,8 @@ def last_cycle(history: Mapping[str, np.ndarray], steps_per_cycle: int) -> dict[
 
 
 def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: float, CP0: float,
-                     path: str | Path, title: str = "") -> None:
+                     path: str | Path, title: str = "",
+                     changes: Sequence[tuple[float, str]] = ()) -> None:
     """Convergence history (paper Fig. 8) from the columns of ``convergence.csv``.
 
     Top: the objective in physical units (``CT_ave`` for max-thrust, ``CP_ave`` for min-power)
@@ -61,7 +62,8 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     Bottom: KKT residual (MMA's, and with the best multipliers when the ``stationarity``
     column is present) and maximum violation (log scale). A dashed line marks an iteration
     from which the gradient evaluations used another solver tolerance
-    (``gradient_solver_tol`` column, when present).
+    (``gradient_solver_tol`` column, when present), and each of ``changes``, ``(iteration,
+    label)`` (e.g. a change of the MMA settings, :func:`~flapshell.optimize.driver.settings_changes`).
     """
     it = np.asarray(conv["iteration"])
     fig = Figure(figsize=(6.5, 7.5))
@@ -91,10 +93,12 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     ax[2].set_ylabel("residual")
     ax[2].set_xlabel("MMA iteration")
     tol = np.asarray(conv.get("gradient_solver_tol", []), dtype=float)
-    for k in np.flatnonzero(tol[1:] != tol[:-1]) + 1:  # the solver tolerance changed
+    marks = [(it[k] - 0.5, f"solver tol {tol[k]:g}")  # the solver tolerance changed
+             for k in np.flatnonzero(tol[1:] != tol[:-1]) + 1] + list(changes)
+    for x, label in marks:
         for a in ax:
-            a.axvline(it[k] - 0.5, color="C3", ls="--", lw=0.8)
-        ax[2].annotate(f"solver tol {tol[k]:g}", (it[k] - 0.5, 0.95), color="C3", fontsize=7,
+            a.axvline(x, color="C3", ls="--", lw=0.8)
+        ax[2].annotate(label, (x, 0.95), color="C3", fontsize=7,
                        xycoords=("data", "axes fraction"), ha="right", va="top", rotation=90)
     for a in ax:
         a.grid(alpha=0.3)

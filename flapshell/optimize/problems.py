@@ -47,6 +47,7 @@ Run folder of :func:`optimize_case`
 from __future__ import annotations
 
 import csv
+import dataclasses
 from dataclasses import dataclass, replace
 import hashlib
 import io
@@ -62,7 +63,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flapshell.config import CASES, Config
-from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma
+from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma, settings_changes, stored_settings
 from .mma import MMASettings, stationarity_residual
 
 logger = logging.getLogger(__name__)
@@ -352,6 +353,24 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
                          "feas_tol": 1e-4, **mma_overrides})
     return RunSettings(mma=mma, max_iter=max_iter)
+
+
+def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None,
+                  mma_overrides: dict | None) -> RunSettings:
+    """The driver settings of :func:`optimize_case`: ``settings``, else the run's stored ones
+    (a resume from ``ckpt``), else :func:`paper_run_settings`; then ``max_iter`` and
+    ``mma_overrides``."""
+    if settings is None and ckpt is not None:
+        settings = stored_settings(ckpt, max_iter)
+    settings = replace(settings or paper_run_settings(), max_iter=max_iter)
+    if not mma_overrides:
+        return settings
+    fields = {f.name for f in dataclasses.fields(MMASettings)}
+    unknown = sorted(set(mma_overrides) - fields)
+    if unknown:
+        raise ValueError(f"mma_overrides: unknown MMA setting(s) {', '.join(unknown)}; "
+                         f"allowed: {', '.join(sorted(fields))}")
+    return replace(settings, mma=replace(settings.mma, **mma_overrides))
 
 
 def _check_solver_tol(tol) -> float:
@@ -669,7 +688,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                   progress: Callable[[str], None] | None = None, *,
                   forward: Forward | None = None, baseline: Baseline | None = None,
                   settings: RunSettings | None = None,
-                  solver_tol: float | None = None) -> OptimizationOutcome:
+                  solver_tol: float | None = None,
+                  mma_overrides: dict | None = None) -> OptimizationOutcome:
     """Solve the paper's Eq. (28) or (29) for one boundary-condition case with MMA.
 
     Parameters
@@ -699,7 +719,13 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         ``out_dir`` (``out_dir/../baseline``, the layout of ``reproduce``) when it holds the
         baseline of this config.
     settings : RunSettings, optional
-        Default :func:`paper_run_settings` with ``max_iter``.
+        Default: :func:`paper_run_settings` for a new run, the run's stored (last) settings on
+        a resume; ``max_iter`` replaces its ``max_iter``.
+    mma_overrides : dict, optional
+        :class:`~flapshell.optimize.mma.MMASettings` fields to replace in ``settings``, e.g.
+        ``{"asymin": 1e-3}``. On a resume the changed settings apply from the next iteration
+        on, and ``checkpoint/settings.json`` and the summary (``settings_changes``) record
+        from which iteration (:func:`flapshell.optimize.driver.run_mma`, ``change_settings``).
     solver_tol : float, optional
         Newton and coupling tolerance of the gradient evaluations (:class:`MMAEvaluate`),
         in (0, 1); default: those of ``cfg.solver`` for a new run, the run's stored ones on a
@@ -735,11 +761,10 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     if baseline is not None and (baseline.case != case or baseline.summary.get("config")
                                  != _jsonable_config(cfg)):
         raise ValueError("baseline belongs to another case or config than this optimization")
-    settings = paper_run_settings(int(max_iter)) if settings is None else replace(
-        settings, max_iter=int(max_iter))
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoint"
     _check_resume(ckpt, resume)
+    settings = _run_settings(settings, int(max_iter), ckpt if resume else None, mma_overrides)
     stored_problem = None
     if resume and (ckpt / "problem.json").is_file():
         stored_problem = json.loads((ckpt / "problem.json").read_text())
@@ -804,7 +829,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     fun = MMAEvaluate(_with_tolerances(cfg, tols), p, baseline, evaluate=evaluate,
                       log_path=ckpt / "evaluations.jsonl", progress=progress)
     result = run_mma(fun, np.full(mesh.n_elements, x0_mm), xmin, xmax, settings, ckpt,
-                     resume=resume)
+                     resume=resume, change_settings=bool(mma_overrides))
+    changes = settings_changes(ckpt)
     t_opt = time.perf_counter() - t0
     say(f"case {case}, {p.name}: {result.iterations} iterations, "
         f"{'converged' if result.converged else 'not converged'} ({result.reason}), "
@@ -851,10 +877,14 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     summary = _summary(cfg, p, baseline, result, ckpt, fun, t_file, ver, settings, mesh,
                        conv["stationarity"][-1])
     summary["gradient_solver_tolerances"] = schedule
+    summary["settings_changes"] = changes
     from . import figures
 
     figures.plot_convergence(conv, p.name, baseline.CT, baseline.CP, out_dir / ".convergence.png",
-                             title=f"Case {case}, {p.name} (Eq. {p.equation})")
+                             title=f"Case {case}, {p.name} (Eq. {p.equation})",
+                             changes=[(c["from_iteration"] + 0.5, ", ".join(
+                                 f"{k} {new:g}" for k, (_, new) in c["changed"].items()))
+                                 for c in changes])
     os.replace(out_dir / ".convergence.png", out_dir / "convergence.png")
     figures.plot_thickness_maps(mesh, {p.name: t_file}, out_dir / ".thickness_map.png",
                                 bounds_mm=(xmin, xmax), clamped=clamped_nodes(mesh, case),

@@ -5,6 +5,7 @@ evaluator and forward runner can be injected.
 """
 
 import argparse
+import json
 
 import pytest
 
@@ -64,6 +65,30 @@ def test_optimize_command_gradient_solver_tol(tmp_path, coarse, capsys):
                  str(tmp_path / "bad"), "--gradient-solver-tol", bad], fp)
         assert e.value.code == 2 and needle in capsys.readouterr().err
     assert fp.calls == 2 and not (tmp_path / "bad").exists()
+
+
+def test_optimize_mma_settings_at_a_resume(tmp_path, coarse, capsys):
+    """--mma NAME=VALUE on --resume changes the run's MMA settings from the next iteration and
+    the summary records it; bad names and values are usage errors before any work."""
+    fp = FakePhysics()
+    base = ["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse, "--out",
+            str(tmp_path / "run"), "--quiet"]
+    assert run(base + ["--max-iter", "2"], fp) == 0
+    assert run(base + ["--max-iter", "3", "--resume", "--mma", "asymin=1e-3", "--mma",
+                       "asyincr=1.1"], fp) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["settings_changes"] == [{"from_iteration": 2, "changed": {
+        "mma.asyincr": [1.2, 1.1], "mma.asymin": [0.01, 1e-3]}}]
+    assert fp.calls == 3
+    for bad, needle in (("asymin=0", "--mma asymin: asymin = 0.0 is outside its allowed range"),
+                        ("asymin", "--mma takes NAME=VALUE"),
+                        ("asymn=1e-3", "NAME one of a, a0, albefa"),
+                        ("move=big", "--mma move: could not convert")):
+        with pytest.raises(SystemExit) as e:
+            run(["optimize", "--case", "1", "--problem", "max-thrust", "--out",
+                 str(tmp_path / "bad"), "--mma", bad], fp)
+        assert e.value.code == 2 and needle in capsys.readouterr().err
+    assert fp.calls == 3 and not (tmp_path / "bad").exists()
 
 
 @pytest.mark.parametrize("argv, needle", [

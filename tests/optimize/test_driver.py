@@ -1,5 +1,6 @@
 """Tests of the MMA driver (flapshell.optimize.driver): checkpoints, resume, failures, inputs."""
 
+from dataclasses import replace
 import json
 import logging
 
@@ -8,8 +9,9 @@ import pytest
 
 from flapshell.optimize.driver import (
     EvaluationFailed, OptimizationFailed, RunSettings, load_iteration, read_history, run_mma,
+    settings_changes, stored_settings,
 )
-from flapshell.optimize.mma import MMASettings
+from flapshell.optimize.mma import MMASettings, MMAState, mma_update
 from mma_problems import (
     BEAM_BOUNDS, BEAM_F_STAR, BEAM_X0, TOY_BOUNDS, TOY_F_STAR, TOY_X0, TOY_X_STAR, beam,
     beam_x_star, toy,
@@ -85,11 +87,88 @@ def test_resume_is_bit_for_bit(tmp_path):
 
 def test_resume_refuses_other_settings(tmp_path):
     run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
-    with pytest.raises(ValueError, match="settings or bounds differ"):
+    with pytest.raises(ValueError, match=r"settings mma\.move differ .* change_settings=True "
+                                         r"to apply them from iteration 3 on"):
         run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(mma=MMASettings(move=0.2), max_iter=5),
                 tmp_path, resume=True)
-    with pytest.raises(ValueError, match="settings or bounds differ"):
-        run_mma(toy, TOY_X0, 0.0, 6.0, RunSettings(max_iter=5), tmp_path, resume=True)
+    for change in (False, True):  # other bounds make another problem
+        with pytest.raises(ValueError, match="bounds xmin, xmax differ"):
+            run_mma(toy, TOY_X0, 0.0, 6.0, RunSettings(max_iter=5), tmp_path, resume=True,
+                    change_settings=change)
+    assert len(read_history(tmp_path)["iteration"]) == 3  # nothing ran
+    assert settings_changes(tmp_path) == []
+
+
+def _checkpoints_equal(dir_a, dir_b, iterations) -> None:
+    for k in iterations:
+        a, b = load_iteration(dir_a, k), load_iteration(dir_b, k)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key], b[key]), (k, key)
+
+
+def test_settings_change_at_a_resume_is_recorded_and_applies_from_there(tmp_path, caplog):
+    """A resume with change_settings: the iterations before the change are those of the old
+    settings, the step of the first new iteration is MMA's with the new settings from the
+    checkpointed state, the change is recorded, and a later resume is bit for bit again."""
+    old = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=10)
+    new = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0, asymin=1e-3, asyincr=1.1),
+                      max_iter=10)
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(old, max_iter=4), tmp_path / "run")
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+        run_mma(toy, TOY_X0, *TOY_BOUNDS, new, tmp_path / "run", resume=True,
+                change_settings=True)
+    assert any("settings changed from iteration 4 on: mma.asyincr 1.2 -> 1.1, "
+               "mma.asymin 0.01 -> 0.001" in r.getMessage() for r in caplog.records)
+    assert settings_changes(tmp_path / "run") == [
+        {"from_iteration": 4, "changed": {"mma.asyincr": [1.2, 1.1], "mma.asymin": [0.01, 1e-3]}}]
+    assert stored_settings(tmp_path / "run", 10) == new
+    # Before the change: the old settings' iterates.
+    ref_old = run_mma(toy, TOY_X0, *TOY_BOUNDS, old, tmp_path / "old")
+    _checkpoints_equal(tmp_path / "old", tmp_path / "run", range(4))
+    # From the change on: MMA with the new settings from the state of iteration 3.
+    state = MMAState.from_arrays({k[len("state_"):]: v for k, v in
+                                  load_iteration(tmp_path / "run", 3).items()
+                                  if k.startswith("state_")})
+    step, _ = mma_update(state, *toy(state.x), TOY_BOUNDS, new.mma)
+    np.testing.assert_array_equal(load_iteration(tmp_path / "run", 4)["state_x"], step.x)
+    step_old, _ = mma_update(state, *toy(state.x), TOY_BOUNDS, old.mma)
+    assert not np.array_equal(step.x, step_old.x)  # the change is not a no-op
+    assert ref_old.iterations == 10
+    # Interrupted after the change and resumed with the stored settings: bit for bit.
+    calls = {"n": 0}
+
+    def interrupted(x):
+        if calls["n"] == 2:
+            raise Interrupted()
+        calls["n"] += 1
+        return toy(x)
+
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(old, max_iter=4), tmp_path / "again")
+    with pytest.raises(Interrupted):
+        run_mma(interrupted, TOY_X0, *TOY_BOUNDS, new, tmp_path / "again", resume=True,
+                change_settings=True)
+    with pytest.raises(ValueError, match="mma.asymin"):  # the old settings are now the change
+        run_mma(toy, TOY_X0, *TOY_BOUNDS, old, tmp_path / "again", resume=True)
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, stored_settings(tmp_path / "again", 10),
+            tmp_path / "again", resume=True)
+    _checkpoints_equal(tmp_path / "run", tmp_path / "again", range(10))
+    assert settings_changes(tmp_path / "again") == settings_changes(tmp_path / "run")
+
+
+def test_a_second_change_before_any_iteration_replaces_the_first(tmp_path):
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
+
+    def refuse(x):
+        raise Interrupted()
+
+    for asymin in (1e-3, 2e-3):
+        with pytest.raises(Interrupted):
+            run_mma(refuse, TOY_X0, *TOY_BOUNDS, RunSettings(mma=MMASettings(asymin=asymin),
+                    max_iter=5), tmp_path, resume=True, change_settings=True)
+    assert settings_changes(tmp_path) == [
+        {"from_iteration": 3, "changed": {"mma.asymin": [0.01, 2e-3]}}]
+    assert stored_settings(tmp_path, 5).mma.asymin == 2e-3
 
 
 def test_failed_evaluation_steps_back_and_shrinks_move(tmp_path, caplog):
@@ -150,14 +229,16 @@ def test_move_regrow_one_keeps_the_reduced_move_limit(tmp_path):
 
 
 def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
-    """A settings.json without move_regrow (written before it existed) resumes with the
-    requested value and a warning; any other difference is still refused."""
+    """A settings.json in the flat format of the driver before settings changes, without
+    move_regrow (written before it existed), resumes with the requested value and a warning;
+    any other difference is still refused."""
     run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
     path = tmp_path / "settings.json"
-    old = json.loads(path.read_text())
-    old.pop("move_regrow")
+    stored = json.loads(path.read_text())
+    old = {"xmin": stored["xmin"], "xmax": stored["xmax"], **stored["segments"][0]}
+    del old["from_iteration"], old["move_regrow"]
     path.write_text(json.dumps(old))
-    with pytest.raises(ValueError, match="settings or bounds differ"):
+    with pytest.raises(ValueError, match="settings move_shrink differ"):
         run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5, move_shrink=0.25), tmp_path,
                 resume=True)
     with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
@@ -166,7 +247,9 @@ def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
     assert any("predates the driver settings move_regrow" in r.getMessage()
                and "iterations from 3 on use move_regrow = 2.0" in r.getMessage()
                for r in caplog.records)
-    assert json.loads(path.read_text())["move_regrow"] == 2.0
+    assert settings_changes(tmp_path) == [
+        {"from_iteration": 3, "changed": {"move_regrow": [None, 2.0]}}]
+    assert json.loads(path.read_text())["segments"][-1]["move_regrow"] == 2.0
 
 
 def test_gives_up_after_consecutive_failures(tmp_path, caplog):

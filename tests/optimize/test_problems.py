@@ -286,6 +286,51 @@ def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
         assert fp.calls == fp.forward_calls == 0 and not (tmp_path / "bad").exists()
 
 
+def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
+    """mma_overrides at a resume: the driver records the change in settings.json, the summary
+    lists it, a later resume without overrides keeps the changed settings (so that it is bit
+    for bit), and asking for the old settings again is a second recorded change."""
+    run = tmp_path / "run"
+    fp = FakePhysics()
+    optimize_case(CFG, 1, "max-thrust", run, max_iter=3, evaluate=fp.evaluate,
+                  forward=fp.forward, settings=paper_run_settings(kkt_tol=0.0, f_tol=0.0))
+    fp2 = FakePhysics()
+    res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True,
+                        evaluate=fp2.evaluate, forward=fp2.forward,
+                        mma_overrides={"asymin": 1e-3})
+    assert fp2.calls == 2
+    change = {"from_iteration": 3, "changed": {"mma.asymin": [0.01, 1e-3]}}
+    assert res.summary["settings_changes"] == [change]
+    assert res.summary["settings"]["mma"]["asymin"] == 1e-3
+    assert res.summary["settings"]["mma"]["kkt_tol"] == 0.0  # the stored run's, not the paper's
+    fp3 = FakePhysics()
+    res3 = optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True,
+                         evaluate=fp3.evaluate, forward=fp3.forward)
+    assert fp3.calls == 1 and res3.summary["settings_changes"] == [change]
+    res4 = optimize_case(CFG, 1, "max-thrust", run, max_iter=7, resume=True,
+                         evaluate=fp3.evaluate, forward=fp3.forward,
+                         mma_overrides={"asymin": 0.01})
+    assert res4.summary["settings_changes"] == [
+        change, {"from_iteration": 6, "changed": {"mma.asymin": [1e-3, 0.01]}}]
+    with pytest.raises(ValueError, match="asymin differ .* change_settings=True"):
+        optimize_case(CFG, 1, "max-thrust", run, max_iter=8, resume=True,
+                      evaluate=fp3.evaluate, forward=fp3.forward,
+                      settings=paper_run_settings(kkt_tol=0.0, f_tol=0.0, asymin=1e-3))
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    ({"asymn": 1e-3}, "unknown MMA setting.* asymn; allowed: .*asymin"),
+    ({"asymin": 0.0}, r"asymin = 0.0 is outside its allowed range"),
+    ({"move": 2.0}, r"move = 2.0 is outside its allowed range"),
+])
+def test_bad_mma_overrides_are_refused_before_any_work(tmp_path, overrides, needle):
+    fp = FakePhysics()
+    with pytest.raises(ValueError, match=needle):
+        optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
+                      forward=fp.forward, mma_overrides=overrides)
+    assert fp.calls == fp.forward_calls == 0 and not (tmp_path / "run").exists()
+
+
 def test_a_baseline_beside_the_run_folder_is_reused(tmp_path):
     """reproduce's layout (case folder with baseline/ and one folder per problem): an optimize
     call into a problem folder reuses the case's baseline of the same config, and runs its own
