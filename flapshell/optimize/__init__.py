@@ -5,7 +5,7 @@ See ``docs/optimize.md`` for the formulation, tolerances and checkpoint format.
 
 from .driver import (
     EvaluationFailed, MMAResult, OptimizationFailed, RunSettings, load_iteration, read_history,
-    run_mma,
+    run_mma, settings_changes, stored_settings,
 )
 from .mma import (
     MMAInfo, MMASettings, MMAState, SubproblemResult, kkt_residual, mma_init, mma_update,
@@ -15,5 +15,6 @@ from .mma import (
 __all__ = [
     "EvaluationFailed", "MMAInfo", "MMAResult", "MMASettings", "MMAState", "OptimizationFailed",
     "RunSettings", "SubproblemResult", "kkt_residual", "load_iteration", "mma_init", "mma_update",
-    "read_history", "run_mma", "solve_subproblem", "stationarity_residual",
+    "read_history", "run_mma", "settings_changes", "solve_subproblem", "stationarity_residual",
+    "stored_settings",
 ]

@@ -830,6 +830,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                       log_path=ckpt / "evaluations.jsonl", progress=progress)
     result = run_mma(fun, np.full(mesh.n_elements, x0_mm), xmin, xmax, settings, ckpt,
                      resume=resume, change_settings=bool(mma_overrides))
+    settings = stored_settings(ckpt, settings.max_iter)  # a finished run keeps its own
     changes = settings_changes(ckpt)
     t_opt = time.perf_counter() - t0
     say(f"case {case}, {p.name}: {result.iterations} iterations, "

@@ -312,6 +312,14 @@ def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
                          mma_overrides={"asymin": 0.01})
     assert res4.summary["settings_changes"] == [
         change, {"from_iteration": 6, "changed": {"mma.asymin": [1e-3, 0.01]}}]
+    finished = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40,
+                             evaluate=fp3.evaluate, forward=fp3.forward)
+    assert finished.summary["converged"]
+    again = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40, resume=True,
+                          evaluate=fp3.evaluate, forward=fp3.forward,
+                          mma_overrides={"asymin": 1e-3})  # finished: nothing runs or changes
+    assert again.summary["settings_changes"] == []
+    assert again.summary["settings"] == finished.summary["settings"]
     with pytest.raises(ValueError, match="asymin differ .* change_settings=True"):
         optimize_case(CFG, 1, "max-thrust", run, max_iter=8, resume=True,
                       evaluate=fp3.evaluate, forward=fp3.forward,
