@@ -40,7 +40,7 @@ from typing import Callable
 
 import numpy as np
 
-from .mma import MMAInfo, MMASettings, MMAState, mma_init, mma_update
+from .mma import MMAInfo, MMASettings, MMAState, mma_init, mma_update, stopping_reason
 
 logger = logging.getLogger(__name__)
 
@@ -360,7 +360,10 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
         test (the design evaluated at ``k`` is the last step's under the old settings).
         ``settings.json`` records each change as a segment ``{"from_iteration": k, ...}``
         (:func:`settings_changes`); within a segment a resume is still bit for bit. A
-        converged run is finished and does not resume.
+        converged run is finished and does not resume, unless its last iterate fails the
+        stopping test of the changed settings (e.g. ``f_tol = 0`` where it stopped on the
+        objective change); then it continues from the stored state (its checkpoint keeps the
+        flag and reason of its own settings).
 
     Returns
     -------
@@ -414,7 +417,13 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
             logger.info("resuming from iteration %d in %s", int(last["iteration"]), out_dir)
             _write_history(out_dir, records)
             if bool(last["converged"]):
-                return _result(last, out_dir, 0)
+                if stopping_reason(settings.mma, *(float(last[k]) for k in (
+                        "max_violation", "kkt", "rel_change", "step"))):
+                    return _result(last, out_dir, 0)
+                logger.warning(
+                    "resume: iteration %d met the stopping rule of the stored settings (%s) "
+                    "but not that of the changed ones; continuing", int(last["iteration"]),
+                    str(last["reason"]))
     elif existing:
         raise ValueError(f"out_dir {out_dir} already holds iterations; pass resume=True")
     _atomic_write_bytes(out_dir / "settings.json",

@@ -47,6 +47,7 @@ __all__ = [
     "solve_subproblem",
     "kkt_residual",
     "stationarity_residual",
+    "stopping_reason",
 ]
 
 
@@ -666,6 +667,23 @@ def _check_gradients(n, f0, df0dx, fval, dfdx):
     return f0, df0dx, fval, dfdx
 
 
+def stopping_reason(settings: MMASettings, max_violation: float, kkt: float,
+                    rel_change: float, step: float) -> str:
+    """The stopping test of :func:`mma_update`: "" or the test that the iterate satisfies.
+
+    A feasible iterate (``max_violation <= feas_tol``) stops when ``kkt <= kkt_tol``, or when
+    ``rel_change <= f_tol`` and ``step <= x_tol``.
+    """
+    if max_violation > settings.feas_tol:
+        return ""
+    if kkt <= settings.kkt_tol:
+        return f"kkt residual {kkt:.3e} <= kkt_tol {settings.kkt_tol:.1e}"
+    if rel_change <= settings.f_tol and step <= settings.x_tol:
+        return (f"relative objective change {rel_change:.3e} <= f_tol {settings.f_tol:.1e}"
+                f" and step {step:.3e} <= x_tol {settings.x_tol:.1e}")
+    return ""
+
+
 def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
                settings: MMASettings) -> tuple[MMAState, MMAInfo]:
     """One MMA iteration: stopping test at ``state.x``, then the next design.
@@ -775,13 +793,7 @@ def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
                            max_newton=int(settings.subproblem_max_newton))
     xnew = np.clip(sub.x, xmin, xmax)
     step = float(np.max(np.abs(xnew - x) / span))
-    reason = ""
-    if max_violation <= settings.feas_tol:
-        if kkt <= settings.kkt_tol:
-            reason = f"kkt residual {kkt:.3e} <= kkt_tol {settings.kkt_tol:.1e}"
-        elif rel_change <= settings.f_tol and step <= settings.x_tol:
-            reason = (f"relative objective change {rel_change:.3e} <= f_tol {settings.f_tol:.1e}"
-                      f" and step {step:.3e} <= x_tol {settings.x_tol:.1e}")
+    reason = stopping_reason(settings, max_violation, kkt, rel_change, step)
     new_state = replace(
         state, iteration=state.iteration + 1, x=xnew, xold1=x.copy(), xold2=state.xold1.copy(),
         low=low, upp=upp, f0_prev=f0s, f0_scale=f0_scale,

@@ -156,6 +156,37 @@ def test_settings_change_at_a_resume_is_recorded_and_applies_from_there(tmp_path
     assert settings_changes(tmp_path / "again") == settings_changes(tmp_path / "run")
 
 
+def test_a_finished_run_continues_only_if_the_changed_settings_reject_its_stop(tmp_path,
+                                                                               caplog):
+    """A run stopped on the objective-change branch, resumed with f_tol = 0, goes on from its
+    stored state to the KKT stop; a change that its last iterate still satisfies runs nothing."""
+    loose = RunSettings(mma=MMASettings(kkt_tol=1e-8, f_tol=1e-1, x_tol=1.0), max_iter=30)
+    first = run_mma(toy, TOY_X0, *TOY_BOUNDS, loose, tmp_path)
+    assert first.converged and first.reason.startswith("relative objective change")
+    n = first.iterations
+    seen = []
+
+    def counted(x):
+        seen.append(x.copy())
+        return toy(x)
+
+    same = run_mma(counted, TOY_X0, *TOY_BOUNDS, replace(loose, mma=replace(loose.mma,
+                   asymin=1e-3)), tmp_path, resume=True, change_settings=True)
+    assert seen == [] and same.iterations == n and settings_changes(tmp_path) == []
+    strict = replace(loose, mma=replace(loose.mma, f_tol=0.0))
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+        res = run_mma(counted, TOY_X0, *TOY_BOUNDS, strict, tmp_path, resume=True,
+                      change_settings=True)
+    assert any(f"iteration {n - 1} met the stopping rule of the stored settings" in
+               r.getMessage() for r in caplog.records)
+    np.testing.assert_array_equal(seen[0], load_iteration(tmp_path, n - 1)["state_x"])
+    assert res.converged and res.reason.startswith("kkt residual") and res.iterations > n
+    assert abs(res.f0 - TOY_F_STAR) / TOY_F_STAR < 1e-8
+    assert settings_changes(tmp_path) == [
+        {"from_iteration": n, "changed": {"mma.f_tol": [0.1, 0.0]}}]
+    assert bool(load_iteration(tmp_path, n - 1)["converged"])  # its own settings' verdict
+
+
 def test_a_second_change_before_any_iteration_replaces_the_first(tmp_path):
     run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
 
