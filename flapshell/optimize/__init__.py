@@ -9,12 +9,12 @@ from .driver import (
 )
 from .mma import (
     MMAInfo, MMASettings, MMAState, SubproblemResult, kkt_residual, mma_init, mma_update,
-    solve_subproblem, stationarity_residual,
+    solve_subproblem, stationarity_residual, stopping_reason,
 )
 
 __all__ = [
     "EvaluationFailed", "MMAInfo", "MMAResult", "MMASettings", "MMAState", "OptimizationFailed",
     "RunSettings", "SubproblemResult", "kkt_residual", "load_iteration", "mma_init", "mma_update",
     "read_history", "run_mma", "settings_changes", "solve_subproblem", "stationarity_residual",
-    "stored_settings",
+    "stopping_reason", "stored_settings",
 ]

@@ -419,6 +419,9 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
             if bool(last["converged"]):
                 if stopping_reason(settings.mma, *(float(last[k]) for k in (
                         "max_violation", "kkt", "rel_change", "step"))):
+                    if len(segments) > 1 and segments[-1]["from_iteration"] == len(existing):
+                        logger.warning("resume: the run is finished (%s); the settings change "
+                                       "is not applied", str(last["reason"]))
                     return _result(last, out_dir, 0)
                 logger.warning(
                     "resume: iteration %d met the stopping rule of the stored settings (%s) "

@@ -170,9 +170,13 @@ def test_a_finished_run_continues_only_if_the_changed_settings_reject_its_stop(t
         seen.append(x.copy())
         return toy(x)
 
-    same = run_mma(counted, TOY_X0, *TOY_BOUNDS, replace(loose, mma=replace(loose.mma,
-                   asymin=1e-3)), tmp_path, resume=True, change_settings=True)
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+        same = run_mma(counted, TOY_X0, *TOY_BOUNDS, replace(loose, mma=replace(loose.mma,
+                       asymin=1e-3)), tmp_path, resume=True, change_settings=True)
     assert seen == [] and same.iterations == n and settings_changes(tmp_path) == []
+    assert any("the run is finished" in r.getMessage() and "is not applied" in r.getMessage()
+               for r in caplog.records)
+    caplog.clear()
     strict = replace(loose, mma=replace(loose.mma, f_tol=0.0))
     with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
         res = run_mma(counted, TOY_X0, *TOY_BOUNDS, strict, tmp_path, resume=True,
