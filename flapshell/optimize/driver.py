@@ -54,6 +54,7 @@ __all__ = [
     "load_iteration",
     "stored_settings",
     "settings_changes",
+    "describe_change",
 ]
 
 
@@ -285,6 +286,13 @@ def settings_changes(out_dir) -> list[dict]:
     segments = _read_settings_file(path)[1]
     return [{"from_iteration": b["from_iteration"], "changed": _changed(a, b)}
             for a, b in zip(segments, segments[1:])]
+
+
+def describe_change(change: dict) -> str:
+    """One entry of :func:`settings_changes` as text: ``"mma.asymin 0.001, mma.f_tol 0"``."""
+    def fmt(v):
+        return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+    return ", ".join(f"{k} {fmt(new)}" for k, (_, new) in change["changed"].items())
 
 
 def _flat(record: dict) -> dict:

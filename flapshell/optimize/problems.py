@@ -63,7 +63,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flapshell.config import CASES, Config
-from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma, settings_changes, stored_settings
+from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma, settings_changes, stored_settings, describe_change
 from .mma import MMASettings, stationarity_residual
 
 logger = logging.getLogger(__name__)
@@ -883,9 +883,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
 
     figures.plot_convergence(conv, p.name, baseline.CT, baseline.CP, out_dir / ".convergence.png",
                              title=f"Case {case}, {p.name} (Eq. {p.equation})",
-                             changes=[(c["from_iteration"] + 0.5, ", ".join(
-                                 f"{k} {new:g}" for k, (_, new) in c["changed"].items()))
-                                 for c in changes])
+                             changes=[(c["from_iteration"] + 0.5, describe_change(c))
+                                      for c in changes])
     os.replace(out_dir / ".convergence.png", out_dir / "convergence.png")
     figures.plot_thickness_maps(mesh, {p.name: t_file}, out_dir / ".thickness_map.png",
                                 bounds_mm=(xmin, xmax), clamped=clamped_nodes(mesh, case),

@@ -31,7 +31,7 @@ import time
 from typing import Callable
 
 from flapshell.config import CASES, Config, with_overrides
-from .driver import OptimizationFailed
+from .driver import OptimizationFailed, describe_change
 from .problems import (
     ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, PROBLEMS, STRESS_LIMIT_PA, VERIFY_TOL, PaperRow,
     _atomic_write, _check_case, _check_resume, _json_default, describe_active, optimize_case,
@@ -176,14 +176,17 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     return summary
 
 
-def _tolerance_note(s: dict) -> str:
+def _changes_note(s: dict) -> str:
     """``; gradients at solver tol T from iteration K`` for each change of the run's gradient
-    solver tolerance (empty when it never changed)."""
+    solver tolerance, and ``; MMA settings mma.asymin 0.001 from iteration K`` for each
+    recorded change of its MMA settings (empty when neither changed)."""
     sched = s.get("gradient_solver_tolerances") or []
     own = (s.get("config") or {}).get("solver", {}).get("newton_tol")
     changed = [e for k, e in enumerate(sched) if k > 0 or e["newton_tol"] != own]
     return "".join(f"; gradients at solver tol {e['newton_tol']:g} from iteration "
-                   f"{e['from_iteration']}" for e in changed)
+                   f"{e['from_iteration']}" for e in changed) + "".join(
+        f"; MMA settings {describe_change(c)} from iteration {c['from_iteration']}"
+        for c in s.get("settings_changes") or [])
 
 
 def _run_digest(s: dict) -> dict:
@@ -191,7 +194,8 @@ def _run_digest(s: dict) -> dict:
         return s
     return {k: s[k] for k in ("case", "problem", "baseline", "optimum", "relative_change",
                               "active_constraints", "kkt_residual", "stationarity_residual",
-                              "gradient_solver_tolerances", "iterations", "converged",
+                              "gradient_solver_tolerances", "settings_changes", "iterations",
+                              "converged",
                               "stop_reason", "n_failed_evaluations", "stress", "timing")} | {
         "verification_agrees": s["verification"]["agrees"]}
 
@@ -424,7 +428,7 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
                 f"| {_pct(pch['CP'])} / {_pct(r['CP_ave'])} | {_pct(pch['eta'])} / "
                 f"{_pct(r['eta'])} | {pact} / {act} | {s['iterations']}, "
                 f"{s['kkt_residual']:.1e} ({s.get('stationarity_residual', math.nan):.1e}), "
-                f"{'yes' if s['converged'] else 'no'}{_tolerance_note(s)} "
+                f"{'yes' if s['converged'] else 'no'}{_changes_note(s)} "
                 f"| - / {s['stress']['max_von_mises_Pa'] / 1e6:.1f} / "
                 f"{_fmt(s['stress'].get('last_cycle_max_von_mises_Pa', math.nan) / 1e6, '.1f')} |")
     lines += ["", f"A constraint counts as active when it is within {100 * ACTIVE_TOL:g} % of its "
@@ -438,7 +442,9 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
               "multipliers of the subproblem that produced it); in brackets the residual with "
               "the multipliers that make it smallest (flapshell.optimize.mma."
               "stationarity_residual). A solver tolerance named in that column is the one the "
-              "gradient evaluations used from the iteration given on (the config's before)."]
+              "gradient evaluations used from the iteration given on (the config's before); "
+              "MMA settings named there are those changed at a resume, used from the "
+              "iteration given on (paper_run_settings before)."]
     # Baseline offsets (computed).
     offs = {}
     for c in meta["cases"]:

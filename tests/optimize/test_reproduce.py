@@ -106,14 +106,21 @@ def test_tables_markdown_without_results_shows_the_paper():
     assert "not run" in text
 
 
-def test_tables_name_a_changed_gradient_solver_tolerance():
-    from flapshell.optimize.reproduce import _tolerance_note
+def test_tables_name_a_changed_gradient_solver_tolerance_and_mma_settings():
+    from flapshell.optimize.reproduce import _changes_note
 
     cfg = {"solver": {"newton_tol": 1e-6}}
     first = {"from_iteration": 0, "newton_tol": 1e-6, "coupling_tol": 1e-6}
     later = {"from_iteration": 75, "newton_tol": 1e-10, "coupling_tol": 1e-10}
-    assert _tolerance_note({"config": cfg, "gradient_solver_tolerances": [first]}) == ""
-    assert _tolerance_note({"config": cfg, "gradient_solver_tolerances": [first, later]}) == (
+    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first]}) == ""
+    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first, later]}) == (
         "; gradients at solver tol 1e-10 from iteration 75")
-    assert _tolerance_note({"config": cfg, "gradient_solver_tolerances": [
+    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [
         {**later, "from_iteration": 0}]}) == "; gradients at solver tol 1e-10 from iteration 0"
+    changes = [{"from_iteration": 128, "changed": {"mma.asymin": [0.01, 1e-3]}},
+               {"from_iteration": 134, "changed": {"mma.f_tol": [1e-5, 0.0],
+                                                   "mma.scaling": ["none", "initial"]}}]
+    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first, later],
+                            "settings_changes": changes}) == (
+        "; gradients at solver tol 1e-10 from iteration 75; MMA settings mma.asymin 0.001 from "
+        "iteration 128; MMA settings mma.f_tol 0, mma.scaling initial from iteration 134")
