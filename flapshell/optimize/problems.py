@@ -741,8 +741,10 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     Raises
     ------
     ValueError
-        Bad ``case``, ``problem``, ``max_iter``, an existing run without ``resume``, or a resume
-        of another problem/config; all before any solve.
+        Bad ``case``, ``problem``, ``max_iter``, ``solver_tol`` or ``mma_overrides`` (an
+        unknown name or a value outside its range), an existing run without ``resume``, or a
+        resume of another problem/config, or with other ``settings`` than the stored ones
+        and no ``mma_overrides``; all before any solve.
     ImportError
         ``evaluate`` is None and :mod:`flapshell.sensitivity` has no ``evaluate``.
     OptimizationFailed
