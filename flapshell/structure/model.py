@@ -139,7 +139,8 @@ class ShellModel:
 
     def strain_energy(self, d_full) -> float:
         """Total strain energy in J at d (n_nodes, 6)."""
-        return float(jnp.sum(asm.strain_energy(self.data, self.tri_jax, jnp.asarray(d_full), jnp.asarray(self.thickness))))
+        return float(_strain_energy_jit(self.data, self.tri_jax, jnp.asarray(d_full),
+                                        jnp.asarray(self.thickness)))
 
     def total_mass(self) -> float:
         """kg, sum of rho t A."""
@@ -161,4 +162,7 @@ class ShellModel:
 
 
 _internal_force_jit = jax.jit(asm.internal_force)
+# Compiled once per mesh size: eager (op-by-op) JAX took 54 ms per call, 11 s of the
+# per-step energy bookkeeping of a 200-step evaluation (docs/performance.md).
+_strain_energy_jit = jax.jit(lambda data, tri, d, t: jnp.sum(asm.strain_energy(data, tri, d, t)))
 _forces_tangents_jit = jax.jit(asm.element_forces_and_tangents)

@@ -33,3 +33,19 @@ def test_linear_cantilever_tip_and_frequencies():
         e_c, e_f = abs(coarse["lambda"][i] - ref) / ref, abs(fine["lambda"][i] - ref) / ref
         assert e_f < (0.01, 0.02, 0.05)[i]
         assert e_f < e_c
+
+
+def test_strain_energy_of_a_uniform_stretch_is_the_plane_stress_value():
+    """u_x = eps x, u_y = 0 on a 2 x 1 plate: constant strain (eps, 0, 0), so the strain
+    energy is E eps^2 t A / (2 (1 - nu^2)) (plane stress); the compiled kernel of
+    ShellModel.strain_energy reproduces it (patch test of the membrane part)."""
+    import numpy as np
+
+    nodes, tri = rectangle_mesh(2.0, 1.0, 4, 2)
+    E, nu, t, eps = 1e9, 0.3, 1e-3, 1e-6
+    m = ShellModel(nodes, tri, t, ShellMaterial(E, nu, 1000.0))
+    d = np.zeros((m.n_nodes, 6))
+    d[:, 0] = eps * np.asarray(nodes)[:, 0]
+    exact = E * eps**2 * t * 2.0 / (2.0 * (1.0 - nu**2))
+    assert m.strain_energy(d) == pytest.approx(exact, rel=1e-6)  # corotational: O(eps)
+    assert m.strain_energy(np.zeros_like(d)) == 0.0
