@@ -546,6 +546,111 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
                 normals_bar[i0 + j, k] = q[3 + k, j] / FOUR_PI
 
 
+@nb.njit(inline="always", fastmath=True)
+def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, G):
+    """u = (4 pi) velocity per unit circulation; adds du_j/dp_k to G[j, k] (3 x 3).
+
+    The tangent of :func:`_pair_jvp` along dp = e_k (segment fixed): s1 = s2 = e_k, s0 = 0,
+    so dc = r0 x e_k, dden = 2 c.dc, dD_i = (r0_k - (D_i / n_i) r_i,k) / n_i; the shared
+    terms (c, den, n_i, D_i, k) are formed once for the three directions.
+    """
+    r1x, r1y, r1z = px - ax, py - ay, pz - az
+    r2x, r2y, r2z = px - bx, py - by, pz - bz
+    r0x, r0y, r0z = bx - ax, by - ay, bz - az
+    cx = _det2(r1y, r2z, r1z, r2y)
+    cy = _det2(r1z, r2x, r1x, r2z)
+    cz = _det2(r1x, r2y, r1y, r2x)
+    den = cx * cx + cy * cy + cz * cz + eps2 * (r0x * r0x + r0y * r0y + r0z * r0z)
+    if den <= 0.0:
+        return 0.0, 0.0, 0.0
+    inv_den = 1.0 / den
+    n1 = math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
+    n2 = math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
+    i1 = 1.0 / n1
+    i2 = 1.0 / n2
+    d1 = (r0x * r1x + r0y * r1y + r0z * r1z) * i1
+    d2 = (r0x * r2x + r0y * r2y + r0z * r2z) * i2
+    k = (d1 - d2) * inv_den
+    h1 = d1 * i1
+    h2 = d2 * i2
+    # direction x: dc = (0, r0z, -r0y)
+    dk = ((r0x - h1 * r1x) * i1 - (r0x - h2 * r2x) * i2
+          - k * 2.0 * (cy * r0z - cz * r0y)) * inv_den
+    G[0, 0] += cx * dk
+    G[1, 0] += k * r0z + cy * dk
+    G[2, 0] += -k * r0y + cz * dk
+    # direction y: dc = (-r0z, 0, r0x)
+    dk = ((r0y - h1 * r1y) * i1 - (r0y - h2 * r2y) * i2
+          - k * 2.0 * (cz * r0x - cx * r0z)) * inv_den
+    G[0, 1] += -k * r0z + cx * dk
+    G[1, 1] += cy * dk
+    G[2, 1] += k * r0x + cz * dk
+    # direction z: dc = (r0y, -r0x, 0)
+    dk = ((r0z - h1 * r1z) * i1 - (r0z - h2 * r2z) * i2
+          - k * 2.0 * (cx * r0y - cy * r0x)) * inv_den
+    G[0, 2] += k * r0y + cx * dk
+    G[1, 2] += -k * r0x + cy * dk
+    G[2, 2] += cz * dk
+    return cx * k, cy * k, cz * k
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
+def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, out, grad):
+    n_p = points.shape[0]
+    n_s = a.shape[0]
+    n_img = 2 if mirror else 1
+    for i in nb.prange(n_p):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        G = np.zeros((3, 3))
+        P = np.zeros((3, 3))
+        vx = 0.0
+        vy = 0.0
+        vz = 0.0
+        for s in range(n_s):
+            g = gamma[s]
+            if g == 0.0:
+                continue
+            for img in range(n_img):
+                if img == 0:
+                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
+                else:
+                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
+                P[:, :] = 0.0
+                ux, uy, uz = _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, P)
+                vx += g * ux
+                vy += g * uy
+                vz += g * uz
+                for j in range(3):
+                    for m in range(3):
+                        G[j, m] += g * P[j, m]
+        out[i, 0] = vx / FOUR_PI
+        out[i, 1] = vy / FOUR_PI
+        out[i, 2] = vz / FOUR_PI
+        for j in range(3):
+            for m in range(3):
+                grad[i, j, m] = G[j, m] / FOUR_PI
+
+
+def segment_velocity_gradients(points, a, b, gamma, core: float,
+                               mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity (n_points, 3) of :func:`segment_velocities` and its gradient with respect to
+    the points, ``grad[i, j, k] = dv_j / dp_k`` (n_points, 3, 3), segments fixed.
+
+    Equal to three :func:`segment_velocities_jvp` calls along the unit directions (the
+    tests check it to round-off), in one pass that forms the terms shared by the three
+    directions once.
+    """
+    points = _as_points(points, "points")
+    a, b = _as_points(a, "a"), _as_points(b, "b")
+    n_p, n_s = points.shape[0], a.shape[0]
+    gamma = _as_shape(gamma, (n_s,), "gamma")
+    out = np.zeros_like(points)
+    grad = np.zeros((n_p, 3, 3))
+    if n_s and n_p:
+        _velocity_gradients_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), out, grad)
+    return out, grad
+
+
 def _n_chunks(n_points: int) -> int:
     return max(1, min(n_points, nb.get_num_threads()))
 

@@ -54,6 +54,7 @@ from flapshell.aero.biot_savart import (
     segment_normal_influence,
     segment_velocities,
     segment_velocities_jvp,
+    segment_velocity_gradients,
     segment_velocities_vjp,
     segment_velocities_vjp_sets,
 )
@@ -351,15 +352,9 @@ class StepLinearization:
         v_far = np.zeros_like(colloc0)
         w_far = np.zeros_like(colloc0)
         for mask, val, grad in ((far, v_far, grad_v), (stream, w_far, grad_w)):
-            if mask.any():
-                a_, b_, g_ = wa[mask], wb[mask], wg[mask]
-                for k in range(3):
-                    e = np.zeros_like(colloc0)
-                    e[:, k] = 1.0
-                    vv, dv = segment_velocities_jvp(colloc0, a_, b_, g_, core, mirror, e, np.zeros_like(a_),
-                                                    np.zeros_like(a_), np.zeros(a_.shape[0]))
-                    grad[:, :, k] = dv
-                val[:] = vv
+            if mask.any():  # velocity and its gradient at the collocation points, one pass
+                val[:], grad[:] = segment_velocity_gradients(colloc0, wa[mask], wb[mask], wg[mask],
+                                                             core, mirror)
         self.colloc0 = colloc0
         self.c = StepConstants(np.asarray(R), np.asarray(om_in), np.asarray(frame.rates(t)[0]), np.asarray(colloc0),
                                np.asarray(grad_v), np.asarray(grad_w), np.asarray(om_f), np.asarray(omd_f))

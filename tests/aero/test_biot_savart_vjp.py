@@ -11,6 +11,7 @@ from flapshell.aero.biot_savart import (
     segment_normal_influence,
     segment_normal_influence_jax,
     segment_normal_influence_vjp,
+    segment_velocity_gradients,
     segment_velocities,
     segment_velocities_jax,
     segment_velocities_jvp,
@@ -97,6 +98,29 @@ def test_velocities_jvp_equals_jax_jvp(core, special, mirror):
     _close(v, v_ref)
     _close(t, t_ref)
     _close(v, segment_velocities(pts, a, b, g, core, mirror), rtol=1e-12, atol_rel=1e-14)
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+@pytest.mark.parametrize("core,special", CASES)
+def test_velocity_gradients_equal_jax_jacobian(core, special, mirror):
+    """segment_velocity_gradients vs the point Jacobian of the reference by jax.jacfwd (each
+    point's velocity depends only on that point: the block diagonal), and vs central
+    differences of the compiled forward kernel."""
+    pts, a, b, g, _, _ = _inputs(7, special)
+    v, grad = segment_velocity_gradients(pts, a, b, g, core, mirror)
+    assert grad.shape == (pts.shape[0], 3, 3)
+    one = lambda p: segment_velocities_jax(p[None, :], a, b, g, core, mirror)[0]  # noqa: E731
+    ref = jax.vmap(jax.jacfwd(one))(jnp.asarray(pts))
+    _close(grad, ref)
+    _close(v, segment_velocities(pts, a, b, g, core, mirror), rtol=1e-12, atol_rel=1e-14)
+    if not special:  # smooth away from end points and axes
+        h = 1e-6
+        for k in range(3):
+            e = np.zeros_like(pts)
+            e[:, k] = h
+            fd = (segment_velocities(pts + e, a, b, g, core, mirror)
+                  - segment_velocities(pts - e, a, b, g, core, mirror)) / (2 * h)
+            _close(grad[:, :, k], fd, rtol=1e-6, atol_rel=1e-7)
 
 
 def _fd_dot(f, x, d, h):
