@@ -183,6 +183,29 @@ def read_thickness(path: str | Path, n_elements: int, lo: float = 1e-6, hi: floa
     return t
 
 
+def von_mises_summary(res, cfg: Config) -> tuple[np.ndarray, dict]:
+    """Peak von Mises stress of a coupled run ``res`` (:func:`~flapshell.coupling.simulate_coupled`).
+
+    Returns the (n_el,) peak per element over the run (Pa) and ``max_von_mises_Pa``,
+    ``max_von_mises_t_over_T``, ``max_von_mises_last_cycle_Pa`` and
+    ``max_von_mises_last_cycle_t_over_T``: over the whole run and over its last cycle, the
+    periodic response (the first cycle carries the start-up transient from rest).
+    """
+    from flapshell.structure import outputs
+
+    u_hist = np.array([s.u for s in res.steps])
+    n = cfg.time.steps_per_cycle
+    vm_hist = outputs.von_mises_history(res.extra["model"], u_hist)  # (n_t, n_el), computed once
+    vm_el, vm_max, k_vm = outputs.peak_of(vm_hist)
+    _, vm_last, k_last = outputs.peak_of(vm_hist[-n:])
+    k_last += len(u_hist) - n
+    period = cfg.kinematics.period
+    return vm_el, {"max_von_mises_Pa": vm_max,
+                   "max_von_mises_t_over_T": float(res.steps[k_vm].t / period),
+                   "max_von_mises_last_cycle_Pa": vm_last,
+                   "max_von_mises_last_cycle_t_over_T": float(res.steps[k_last].t / period)}
+
+
 def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = False, thickness=None,
                  vtk: bool = False) -> RunResult:
     """The paper's aeroelastic flapping wing (shell + vortex lattice, implicit coupling).
@@ -194,7 +217,6 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     """
     from flapshell.coupling import coupled_histories, simulate_coupled
     from flapshell.mesh import wing_mesh
-    from flapshell.structure import outputs
 
     enable_x64()
     mesh = wing_mesh(cfg.wing)
@@ -203,14 +225,8 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         raise ValueError(f"thickness has shape {t_el.shape}; the mesh has {mesh.n_elements} elements")
     res = simulate_coupled(cfg, thickness=t_el, progress=_progress(cfg.time.n_steps, progress, "aeroelastic"))
     h = coupled_histories(res)
-    model = res.extra["model"]
-    u_hist = np.array([s.u for s in res.steps])
     n = cfg.time.steps_per_cycle
-    vm_hist = outputs.von_mises_history(model, u_hist)  # (n_t, n_el), computed once
-    vm_el, vm_max, k_vm = outputs.peak_of(vm_hist)
-    # The periodic response: the first cycle carries the start-up transient from rest.
-    _, vm_last, k_last = outputs.peak_of(vm_hist[-n:])
-    k_last += len(u_hist) - n
+    vm_el, stress = von_mises_summary(res, cfg)
     mass_pair = 2.0 * float(np.sum(mesh.element_areas() * t_el) * cfg.material.density)
     coef = {k: h[k] for k in ("CL", "CT", "CP")}
     summary: dict[str, Any] = {
@@ -219,10 +235,7 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         **coefficient_summary(coef, n),
         "CP_aero_ave": last_cycle_average(h["CP_aero"], n),
         "mass_kg": mass_pair,
-        "max_von_mises_Pa": vm_max,
-        "max_von_mises_t_over_T": float(res.steps[k_vm].t / cfg.kinematics.period),
-        "max_von_mises_last_cycle_Pa": vm_last,
-        "max_von_mises_last_cycle_t_over_T": float(res.steps[k_last].t / cfg.kinematics.period),
+        **stress,
         "tip_w_max_m": float(np.max(np.abs(h["tip_w_m"]))),
         "tip_w_max_chords": float(np.max(np.abs(h["tip_w_m"])) / cfg.wing.chord),
         "sub_iterations_mean": float(np.mean(h["sub_iterations"])),
@@ -249,7 +262,7 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         with results_folder(out) as tmp:
             write_summary(tmp, summary)
             write_history(tmp, h)
-            write_fields(tmp, t=res.t, u=u_hist, gamma=np.array([s.gamma for s in res.steps]),
+            write_fields(tmp, t=res.t, u=np.array([s.u for s in res.steps]), gamma=np.array([s.gamma for s in res.steps]),
                          thickness=t_el, von_mises_peak_Pa=vm_el)
             plot_force_history(tt, {"flexible CL": h["CL"], "flexible CT": h["CT"]}, tmp / "force_history.png",
                                marks=marks, title=f"Flexible wing, case {res.extra['case']}")

@@ -282,7 +282,7 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     NewtonConvergenceError / CouplingConvergenceError when the forward run fails.
     """
     from flapshell.coupling import coupled_histories, simulate_coupled
-    from flapshell.runs import coefficient_summary
+    from flapshell.runs import coefficient_summary, von_mises_summary
 
     enable_x64()
     functions = tuple(functions)
@@ -304,7 +304,8 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     mass, g_mass = mass_and_gradient(cfg, h)
     values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
               "mass": mass}
-    summary = {**summary, "mass_kg": mass, "case": cfg.case, "n_steps": cfg.time.n_steps}
+    summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
+               "n_steps": cfg.time.n_steps}
     need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
     grads: dict = {}
     report = SweepReport(0.0)

@@ -58,6 +58,10 @@ def test_optimize_max_thrust_real_physics(tmp_path, coarse_toml, capsys):
     # The evaluator's start design against the independent baseline run.
     assert evals[0]["CT_ave"] == pytest.approx(base["CT_ave"], rel=1e-10)
     assert evals[0]["CP_ave"] == pytest.approx(base["CP_ave"], rel=1e-10)
+    # Its peak stress is logged (regression: the same von_mises_summary as the baseline run).
+    assert evals[0]["max_von_mises_Pa"] == pytest.approx(base["max_von_mises_Pa"], rel=1e-10)
+    conv = np.genfromtxt(out / "convergence.csv", delimiter=",", names=True)
+    assert np.isfinite(np.atleast_1d(conv["max_von_mises_MPa"])).all()
     # Mass of the saved design in closed form; the verification run reproduces its values.
     cfg = Config.from_toml(coarse_toml)
     areas = wing_mesh(cfg.wing).element_areas()
