@@ -145,6 +145,15 @@ def _pair(px, py, pz, ax, ay, az, bx, by, bz, eps2):
     return cx * k, cy * k, cz * k
 
 
+@nb.njit(inline="always")
+def _segment_ends(a, b, s, img):
+    """Start and end of segment ``s`` (img = 0), or of its image about the X-Z plane (img = 1),
+    which runs from m(b) to m(a), m = diag(1, -1, 1)."""
+    if img == 0:
+        return a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
+    return b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
+
+
 @nb.njit(parallel=True, fastmath=True, cache=True)
 def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
     # Points are split into n_chunks contiguous blocks, one prange iteration each; a block
@@ -167,10 +176,7 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
             if g == 0.0:
                 continue
             for img in range(n_img):
-                if img == 0:
-                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
-                else:
-                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
+                ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 for j in range(m):
                     ux, uy, uz = _pair(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
                     v[0, j] += g * ux
@@ -447,10 +453,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
             sg = 0.0
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
-                if img == 0:
-                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
-                else:
-                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
+                ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 sax = 0.0
                 say = 0.0
                 saz = 0.0
@@ -505,10 +508,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
         for s in range(n_s):
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
-                if img == 0:
-                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
-                else:
-                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
+                ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 sax = 0.0
                 say = 0.0
                 saz = 0.0
@@ -547,8 +547,8 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
 
 
 @nb.njit(inline="always", fastmath=True)
-def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, G):
-    """u = (4 pi) velocity per unit circulation; adds du_j/dp_k to G[j, k] (3 x 3).
+def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
+    """u = (4 pi) velocity per unit circulation; adds g du_j/dp_k to G[j, k] (3 x 3).
 
     The tangent of :func:`_pair_jvp` along dp = e_k (segment fixed): s1 = s2 = e_k, s0 = 0,
     so dc = r0 x e_k, dden = 2 c.dc, dD_i = (r0_k - (D_i / n_i) r_i,k) / n_i; the shared
@@ -576,21 +576,21 @@ def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, G):
     # direction x: dc = (0, r0z, -r0y)
     dk = ((r0x - h1 * r1x) * i1 - (r0x - h2 * r2x) * i2
           - k * 2.0 * (cy * r0z - cz * r0y)) * inv_den
-    G[0, 0] += cx * dk
-    G[1, 0] += k * r0z + cy * dk
-    G[2, 0] += -k * r0y + cz * dk
+    G[0, 0] += g * (cx * dk)
+    G[1, 0] += g * (k * r0z + cy * dk)
+    G[2, 0] += g * (-k * r0y + cz * dk)
     # direction y: dc = (-r0z, 0, r0x)
     dk = ((r0y - h1 * r1y) * i1 - (r0y - h2 * r2y) * i2
           - k * 2.0 * (cz * r0x - cx * r0z)) * inv_den
-    G[0, 1] += -k * r0z + cx * dk
-    G[1, 1] += cy * dk
-    G[2, 1] += k * r0x + cz * dk
+    G[0, 1] += g * (-k * r0z + cx * dk)
+    G[1, 1] += g * (cy * dk)
+    G[2, 1] += g * (k * r0x + cz * dk)
     # direction z: dc = (r0y, -r0x, 0)
     dk = ((r0z - h1 * r1z) * i1 - (r0z - h2 * r2z) * i2
           - k * 2.0 * (cx * r0y - cy * r0x)) * inv_den
-    G[0, 2] += k * r0y + cx * dk
-    G[1, 2] += -k * r0x + cy * dk
-    G[2, 2] += cz * dk
+    G[0, 2] += g * (k * r0y + cx * dk)
+    G[1, 2] += g * (-k * r0x + cy * dk)
+    G[2, 2] += g * (cz * dk)
     return cx * k, cy * k, cz * k
 
 
@@ -601,8 +601,7 @@ def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, out, grad):
     n_img = 2 if mirror else 1
     for i in nb.prange(n_p):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        G = np.zeros((3, 3))
-        P = np.zeros((3, 3))
+        G = np.zeros((3, 3))  # 4 pi times the gradient at this point
         vx = 0.0
         vy = 0.0
         vz = 0.0
@@ -611,18 +610,11 @@ def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, out, grad):
             if g == 0.0:
                 continue
             for img in range(n_img):
-                if img == 0:
-                    ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
-                else:
-                    ax, ay, az, bx, by, bz = b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
-                P[:, :] = 0.0
-                ux, uy, uz = _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, P)
+                ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
+                ux, uy, uz = _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G)
                 vx += g * ux
                 vy += g * uy
                 vz += g * uz
-                for j in range(3):
-                    for m in range(3):
-                        G[j, m] += g * P[j, m]
         out[i, 0] = vx / FOUR_PI
         out[i, 1] = vy / FOUR_PI
         out[i, 2] = vz / FOUR_PI

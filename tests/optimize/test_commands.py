@@ -52,19 +52,28 @@ def test_optimize_command_writes_the_run_folder(tmp_path, coarse, capsys):
     assert set(fp.tolerances) == {(1e-6, 1e-6)}
 
 
+def _assert_usage_errors(fp, flag, cases, tmp_path, capsys):
+    """Each ``(value, needle)`` of ``flag`` is a usage error (exit 2, ``needle`` in stderr)
+    before any work: no evaluation and no run folder."""
+    calls = fp.calls
+    for bad, needle in cases:
+        with pytest.raises(SystemExit) as e:
+            run(["optimize", "--case", "1", "--problem", "max-thrust", "--out",
+                 str(tmp_path / "bad"), flag, bad], fp)
+        assert e.value.code == 2 and needle in capsys.readouterr().err
+    assert fp.calls == calls and not (tmp_path / "bad").exists()
+
+
 def test_optimize_command_gradient_solver_tol(tmp_path, coarse, capsys):
     fp = FakePhysics()
     rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "2",
               "--config", coarse, "--out", str(tmp_path / "run"), "--quiet",
               "--gradient-solver-tol", "1e-9"], fp)
     assert rc == 0 and fp.tolerances == [(1e-9, 1e-9)] * 2
-    for bad, needle in (("2", "--gradient-solver-tol must lie in (0, 1), got 2"),
-                        ("tight", "--gradient-solver-tol must be a number, got 'tight'")):
-        with pytest.raises(SystemExit) as e:
-            run(["optimize", "--case", "1", "--problem", "max-thrust", "--out",
-                 str(tmp_path / "bad"), "--gradient-solver-tol", bad], fp)
-        assert e.value.code == 2 and needle in capsys.readouterr().err
-    assert fp.calls == 2 and not (tmp_path / "bad").exists()
+    _assert_usage_errors(fp, "--gradient-solver-tol", (
+        ("2", "--gradient-solver-tol must lie in (0, 1), got 2"),
+        ("tight", "--gradient-solver-tol must be a number, got 'tight'")), tmp_path, capsys)
+    assert fp.calls == 2
 
 
 def test_optimize_mma_settings_at_a_resume(tmp_path, coarse, capsys):
@@ -80,15 +89,12 @@ def test_optimize_mma_settings_at_a_resume(tmp_path, coarse, capsys):
     assert summary["settings_changes"] == [{"from_iteration": 2, "changed": {
         "mma.asyincr": [1.2, 1.1], "mma.asymin": [0.01, 1e-3]}}]
     assert fp.calls == 3
-    for bad, needle in (("asymin=0", "--mma asymin: asymin = 0.0 is outside its allowed range"),
-                        ("asymin", "--mma takes NAME=VALUE"),
-                        ("asymn=1e-3", "NAME one of a, a0, albefa"),
-                        ("move=big", "--mma move: could not convert")):
-        with pytest.raises(SystemExit) as e:
-            run(["optimize", "--case", "1", "--problem", "max-thrust", "--out",
-                 str(tmp_path / "bad"), "--mma", bad], fp)
-        assert e.value.code == 2 and needle in capsys.readouterr().err
-    assert fp.calls == 3 and not (tmp_path / "bad").exists()
+    _assert_usage_errors(fp, "--mma", (
+        ("asymin=0", "--mma asymin: asymin = 0.0 is outside its allowed range"),
+        ("asymin", "--mma takes NAME=VALUE"),
+        ("asymn=1e-3", "NAME one of a, a0, albefa"),
+        ("move=big", "--mma move: could not convert")), tmp_path, capsys)
+    assert fp.calls == 3
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -22,6 +22,19 @@ class Interrupted(BaseException):
     """Stands in for KeyboardInterrupt / a killed job: not an EvaluationFailed."""
 
 
+def _interrupted_after(n: int):
+    """The toy problem, interrupted (not a failed evaluation) at its call n + 1."""
+    calls = {"n": 0}
+
+    def interrupted(x):
+        if calls["n"] == n:
+            raise Interrupted()
+        calls["n"] += 1
+        return toy(x)
+
+    return interrupted
+
+
 def test_run_writes_every_iteration(tmp_path):
     res = run_mma(beam, BEAM_X0, *BEAM_BOUNDS, RunSettings(max_iter=15), tmp_path)
     assert res.converged
@@ -55,14 +68,7 @@ def test_resume_is_bit_for_bit(tmp_path):
     ref = run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, tmp_path / "ref")
     assert ref.iterations == 12
 
-    calls = {"n": 0}
-
-    def interrupted(x):
-        if calls["n"] == 4:
-            raise Interrupted()
-        calls["n"] += 1
-        return toy(x)
-
+    interrupted = _interrupted_after(4)
     run_dir = tmp_path / "run"
     with pytest.raises(Interrupted):
         run_mma(interrupted, TOY_X0, *TOY_BOUNDS, settings, run_dir)
@@ -136,14 +142,7 @@ def test_settings_change_at_a_resume_is_recorded_and_applies_from_there(tmp_path
     assert not np.array_equal(step.x, step_old.x)  # the change is not a no-op
     assert ref_old.iterations == 10
     # Interrupted after the change and resumed with the stored settings: bit for bit.
-    calls = {"n": 0}
-
-    def interrupted(x):
-        if calls["n"] == 2:
-            raise Interrupted()
-        calls["n"] += 1
-        return toy(x)
-
+    interrupted = _interrupted_after(2)
     run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(old, max_iter=4), tmp_path / "again")
     with pytest.raises(Interrupted):
         run_mma(interrupted, TOY_X0, *TOY_BOUNDS, new, tmp_path / "again", resume=True,
