@@ -123,12 +123,9 @@ def _det2(typingctx, a, b, c, d):
 # kernel does) and sweeps it once per segment; _normal_influence_kernel writes one row of
 # the matrix per point from the segments transposed (component-major).
 @nb.njit(inline="always", fastmath=True)
-def _pair(px, py, pz, ax, ay, az, bx, by, bz, eps2):
-    """Velocity components per unit circulation (times 4 pi) of one segment at one point.
-
-    k = (r0.r1 / n1 - r0.r2 / n2) / den is formed as one division,
-    (r0.r1 n2 - r0.r2 n1) / (n1 n2 den); den = 0 (eps = 0, p on the axis) gives 0.
-    """
+def _pair_geometry(px, py, pz, ax, ay, az, bx, by, bz, eps2):
+    """r1 = p - a, r2 = p - b, r0 = b - a, c = r1 x r2 and den = |c|^2 + eps^2 |r0|^2 of one
+    point and one segment (the terms every pair kernel starts from)."""
     r1x, r1y, r1z = px - ax, py - ay, pz - az
     r2x, r2y, r2z = px - bx, py - by, pz - bz
     r0x, r0y, r0z = bx - ax, by - ay, bz - az
@@ -136,6 +133,30 @@ def _pair(px, py, pz, ax, ay, az, bx, by, bz, eps2):
     cy = _det2(r1z, r2x, r1x, r2z)
     cz = _det2(r1x, r2y, r1y, r2x)
     den = cx * cx + cy * cy + cz * cz + eps2 * (r0x * r0x + r0y * r0y + r0z * r0z)
+    return r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den
+
+
+@nb.njit(inline="always", fastmath=True)
+def _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, den, eps2):
+    """1/den, 1/n_i, D_i = r0.r_i / n_i and k = (D_1 - D_2) / den (den > 0), shared by the
+    derivative kernels; n_i = sqrt(|r_i|^2 + eps^2)."""
+    inv_den = 1.0 / den
+    i1 = 1.0 / math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
+    i2 = 1.0 / math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
+    d1 = (r0x * r1x + r0y * r1y + r0z * r1z) * i1
+    d2 = (r0x * r2x + r0y * r2y + r0z * r2z) * i2
+    return inv_den, i1, i2, d1, d2, (d1 - d2) * inv_den
+
+
+@nb.njit(inline="always", fastmath=True)
+def _pair(px, py, pz, ax, ay, az, bx, by, bz, eps2):
+    """Velocity components per unit circulation (times 4 pi) of one segment at one point.
+
+    k = (r0.r1 / n1 - r0.r2 / n2) / den is formed as one division,
+    (r0.r1 n2 - r0.r2 n1) / (n1 n2 den); den = 0 (eps = 0, p on the axis) gives 0.
+    """
+    r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
+        px, py, pz, ax, ay, az, bx, by, bz, eps2)
     n1 = math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
     n2 = math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
     num = (r0x * r1x + r0y * r1y + r0z * r1z) * n2 - (r0x * r2x + r0y * r2y + r0z * r2z) * n1
@@ -288,23 +309,12 @@ def segment_normal_influence(points, normals, a, b, core: float, mirror: bool = 
 @nb.njit(inline="always", fastmath=True)
 def _pair_vjp(px, py, pz, ax, ay, az, bx, by, bz, wx, wy, wz, eps2):
     """u = (4 pi) velocity per unit circulation, and w^T du/d(p, a, b): 12 scalars."""
-    r1x, r1y, r1z = px - ax, py - ay, pz - az
-    r2x, r2y, r2z = px - bx, py - by, pz - bz
-    r0x, r0y, r0z = bx - ax, by - ay, bz - az
-    cx = _det2(r1y, r2z, r1z, r2y)
-    cy = _det2(r1z, r2x, r1x, r2z)
-    cz = _det2(r1x, r2y, r1y, r2x)
-    den = cx * cx + cy * cy + cz * cz + eps2 * (r0x * r0x + r0y * r0y + r0z * r0z)
+    r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
+        px, py, pz, ax, ay, az, bx, by, bz, eps2)
     if den <= 0.0:
         return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    inv_den = 1.0 / den
-    n1 = math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
-    n2 = math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
-    i1 = 1.0 / n1
-    i2 = 1.0 / n2
-    d1 = (r0x * r1x + r0y * r1y + r0z * r1z) * i1
-    d2 = (r0x * r2x + r0y * r2y + r0z * r2z) * i2
-    k = (d1 - d2) * inv_den
+    inv_den, i1, i2, d1, d2, k = _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z,
+                                               den, eps2)
     q = (wx * cx + wy * cy + wz * cz) * inv_den
     t = -2.0 * q * k
     ex, ey, ez = k * wx + t * cx, k * wy + t * cy, k * wz + t * cz
@@ -332,26 +342,15 @@ def _pair_vjp(px, py, pz, ax, ay, az, bx, by, bz, wx, wy, wz, eps2):
 @nb.njit(inline="always", fastmath=True)
 def _pair_jvp(px, py, pz, ax, ay, az, bx, by, bz, dpx, dpy, dpz, dax, day, daz, dbx, dby, dbz, eps2):
     """u = (4 pi) velocity per unit circulation and its tangent du along (dp, da, db): 6 scalars."""
-    r1x, r1y, r1z = px - ax, py - ay, pz - az
-    r2x, r2y, r2z = px - bx, py - by, pz - bz
-    r0x, r0y, r0z = bx - ax, by - ay, bz - az
-    cx = _det2(r1y, r2z, r1z, r2y)
-    cy = _det2(r1z, r2x, r1x, r2z)
-    cz = _det2(r1x, r2y, r1y, r2x)
-    den = cx * cx + cy * cy + cz * cz + eps2 * (r0x * r0x + r0y * r0y + r0z * r0z)
+    r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
+        px, py, pz, ax, ay, az, bx, by, bz, eps2)
     if den <= 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     s1x, s1y, s1z = dpx - dax, dpy - day, dpz - daz
     s2x, s2y, s2z = dpx - dbx, dpy - dby, dpz - dbz
     s0x, s0y, s0z = dbx - dax, dby - day, dbz - daz
-    inv_den = 1.0 / den
-    n1 = math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
-    n2 = math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
-    i1 = 1.0 / n1
-    i2 = 1.0 / n2
-    d1 = (r0x * r1x + r0y * r1y + r0z * r1z) * i1
-    d2 = (r0x * r2x + r0y * r2y + r0z * r2z) * i2
-    k = (d1 - d2) * inv_den
+    inv_den, i1, i2, d1, d2, k = _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z,
+                                               den, eps2)
     dcx = s1y * r2z - s1z * r2y + r1y * s2z - r1z * s2y
     dcy = s1z * r2x - s1x * r2z + r1z * s2x - r1x * s2z
     dcz = s1x * r2y - s1y * r2x + r1x * s2y - r1y * s2x
@@ -554,23 +553,12 @@ def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
     so dc = r0 x e_k, dden = 2 c.dc, dD_i = (r0_k - (D_i / n_i) r_i,k) / n_i; the shared
     terms (c, den, n_i, D_i, k) are formed once for the three directions.
     """
-    r1x, r1y, r1z = px - ax, py - ay, pz - az
-    r2x, r2y, r2z = px - bx, py - by, pz - bz
-    r0x, r0y, r0z = bx - ax, by - ay, bz - az
-    cx = _det2(r1y, r2z, r1z, r2y)
-    cy = _det2(r1z, r2x, r1x, r2z)
-    cz = _det2(r1x, r2y, r1y, r2x)
-    den = cx * cx + cy * cy + cz * cz + eps2 * (r0x * r0x + r0y * r0y + r0z * r0z)
+    r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
+        px, py, pz, ax, ay, az, bx, by, bz, eps2)
     if den <= 0.0:
         return 0.0, 0.0, 0.0
-    inv_den = 1.0 / den
-    n1 = math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
-    n2 = math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
-    i1 = 1.0 / n1
-    i2 = 1.0 / n2
-    d1 = (r0x * r1x + r0y * r1y + r0z * r1z) * i1
-    d2 = (r0x * r2x + r0y * r2y + r0z * r2z) * i2
-    k = (d1 - d2) * inv_den
+    inv_den, i1, i2, d1, d2, k = _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z,
+                                               den, eps2)
     h1 = d1 * i1
     h2 = d2 * i2
     # direction x: dc = (0, r0z, -r0y)
