@@ -151,8 +151,8 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     o.add_argument("--gradient-solver-tol", type=_open_unit_float("--gradient-solver-tol"),
                    metavar="TOL",
                    help="Newton and coupling tolerance of the gradient evaluations, in (0, 1) "
-                        "(default: the config's; on --resume, the run's; another value applies "
-                        "from the next iteration and is recorded)")
+                        "(default: the tighter of the config's and 1e-8; on --resume, the run's; "
+                        "another value applies from the next iteration and is recorded)")
     o.add_argument("--mma", type=_mma_setting, action="append", metavar="NAME=VALUE",
                    help="replace an MMA setting of the run (repeatable), e.g. asymin=1e-3 "
                         "(flapshell.optimize.mma.MMASettings; on --resume, from the next "

@@ -73,6 +73,7 @@ __all__ = [
     "paper_row", "STRESS_LIMIT_PA", "ACTIVE_TOL", "VERIFY_TOL", "constraint_activity",
     "describe_active", "Baseline", "uniform_mass",
     "element_mass_gradient", "run_baseline", "default_evaluate", "default_forward", "paper_run_settings",
+    "GRADIENT_SOLVER_TOL",
     "MMAEvaluate", "OptimizationOutcome", "optimize_case", "read_evaluations", "design_features",
     "thickness_csv_bytes",
 ]
@@ -84,6 +85,14 @@ STRESS_LIMIT_PA = 80e6
 #: The paper's Table 2 masses sit 0.04-0.27 % below ``mass0`` and its Table 3 thrusts
 #: 0.02-0.05 % above ``CT0`` (case 3, reported inactive: 0.93 %).
 ACTIVE_TOL = 5e-3
+#: Newton and coupling tolerance of the gradient evaluations of a new run (unless the config's
+#: are tighter or ``solver_tol`` is given). At thin-root designs the default 1e-6 leaves the
+#: converged states of ill-conditioned bending modes (condition number near 2e11) inaccurate
+#: enough to make gradients wrong by a factor of two (docs/optimize.md, "Gradient outliers").
+#: Measured at case 2's thrust design of iteration 63: dCT/dh of root element 32 is -0.1365 per
+#: mm at 1e-6, -0.073202 at 1e-8 and -0.073202 at 1e-10 (central differences: -0.07298), for
+#: a forward run 1.23x (1e-8) or 2.3x (1e-10) as long as at 1e-6.
+GRADIENT_SOLVER_TOL = 1e-8
 #: Relative agreement required between the optimizer's last evaluation and the independent
 #: verification run of the saved thickness file (same forward solver: round-off expected).
 VERIFY_TOL = 1e-6
@@ -343,15 +352,16 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     """Driver settings used for the paper problems (scaled as in the module docstring).
 
     ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
-    next design close to converged ones), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol =
-    1e-3`` (0.002 mm), ``feas_tol = 1e-4``. The evaluations use the config's solver tolerances
-    (1e-6) unless :func:`optimize_case` gets ``solver_tol``: at thin-root designs 1e-6 can leave
-    gradients wrong by a factor of two (docs/optimize.md, "Gradient outliers"), and then this
-    ``kkt_tol`` is out of reach. ``mma_overrides`` replace any
+    next design close to converged ones), ``asymin = 1e-3`` (Svanberg's 0.01 held the
+    asymptotes of oscillating thin elements 0.0185 mm away, too far for MMA's approximation to
+    become curved enough: case 3's thrust run then cycled with period 2 for 28 iterations,
+    docs/optimize.md), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol = 1e-3`` (0.002 mm),
+    ``feas_tol = 1e-4``. The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
+    unless :func:`optimize_case` gets ``solver_tol``. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.
     """
-    mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
-                         "feas_tol": 1e-4, **mma_overrides})
+    mma = MMASettings(**{"move": 0.2, "asymin": 1e-3, "kkt_tol": 1e-5, "f_tol": 1e-5,
+                         "x_tol": 1e-3, "feas_tol": 1e-4, **mma_overrides})
     return RunSettings(mma=mma, max_iter=max_iter)
 
 
@@ -394,11 +404,12 @@ def _tolerances_at(schedule: list[dict], iteration: int) -> dict:
 def _tolerance_schedule(cfg: Config, stored: list | None, n_done: int,
                         solver_tol: float | None) -> list[dict]:
     """Solver tolerances of the gradient evaluations by iteration: ``[{"from_iteration",
-    "newton_tol", "coupling_tol"}, ...]``. A resume keeps the stored last entry unless
-    ``solver_tol`` asks for another tolerance, which then applies from iteration ``n_done``."""
+    "newton_tol", "coupling_tol"}, ...]``. A new run starts at the tighter of ``cfg.solver``'s
+    and :data:`GRADIENT_SOLVER_TOL`. A resume keeps the stored last entry unless ``solver_tol``
+    asks for another tolerance, which then applies from iteration ``n_done``."""
     schedule = [dict(e) for e in stored] if stored else [
-        {"from_iteration": 0, "newton_tol": cfg.solver.newton_tol,
-         "coupling_tol": cfg.solver.coupling_tol}]
+        {"from_iteration": 0, "newton_tol": min(cfg.solver.newton_tol, GRADIENT_SOLVER_TOL),
+         "coupling_tol": min(cfg.solver.coupling_tol, GRADIENT_SOLVER_TOL)}]
     if solver_tol is None:
         return schedule
     tol = float(solver_tol)  # at thin-root designs 1e-6 can give wrong gradients (docs)
@@ -728,8 +739,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         from which iteration (:func:`flapshell.optimize.driver.run_mma`, ``change_settings``).
     solver_tol : float, optional
         Newton and coupling tolerance of the gradient evaluations (:class:`MMAEvaluate`),
-        in (0, 1); default: those of ``cfg.solver`` for a new run, the run's stored ones on a
-        resume. On a resume another value applies from the next iteration on, and
+        in (0, 1); default: for a new run the tighter of ``cfg.solver``'s and
+        :data:`GRADIENT_SOLVER_TOL` (1e-8), the run's stored ones on a resume. On a resume another value applies from the next iteration on, and
         ``checkpoint/problem.json`` and the summary record from which iteration
         (``gradient_solver_tolerances``). The baseline keeps ``cfg.solver``; the verification
         run uses the tolerances of the last iteration's evaluation.

@@ -33,7 +33,7 @@ from typing import Callable
 from flapshell.config import CASES, Config, with_overrides
 from .driver import OptimizationFailed, describe_change
 from .problems import (
-    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, PROBLEMS, STRESS_LIMIT_PA, VERIFY_TOL, PaperRow,
+    ACTIVE_TOL, GRADIENT_SOLVER_TOL, PAPER_TABLE_2, PAPER_TABLE_3, PROBLEMS, STRESS_LIMIT_PA, VERIFY_TOL, PaperRow,
     _atomic_write, _check_case, _check_resume, _json_default, describe_active, optimize_case,
     run_baseline,
 )
@@ -178,11 +178,13 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
 
 def _changes_note(s: dict) -> str:
     """``; gradients at solver tol T from iteration K`` for each change of the run's gradient
-    solver tolerance, and ``; MMA settings mma.asymin 0.001 from iteration K`` for each
+    solver tolerance from the default of a new run (the tighter of the config's and
+    ``GRADIENT_SOLVER_TOL``), and ``; MMA settings mma.asymin 0.001 from iteration K`` for each
     recorded change of its MMA settings (empty when neither changed)."""
     sched = s.get("gradient_solver_tolerances") or []
     own = (s.get("config") or {}).get("solver", {}).get("newton_tol")
-    changed = [e for k, e in enumerate(sched) if k > 0 or e["newton_tol"] != own]
+    default = GRADIENT_SOLVER_TOL if own is None else min(own, GRADIENT_SOLVER_TOL)
+    changed = [e for k, e in enumerate(sched) if k > 0 or e["newton_tol"] != default]
     return "".join(f"; gradients at solver tol {e['newton_tol']:g} from iteration "
                    f"{e['from_iteration']}" for e in changed) + "".join(
         f"; MMA settings {describe_change(c)} from iteration {c['from_iteration']}"

@@ -239,19 +239,19 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     fp = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", run, max_iter=3, evaluate=fp.evaluate,
                   forward=fp.forward, settings=settings)
-    assert fp.tolerances == [(1e-6, 1e-6)] * 3
+    assert fp.tolerances == [(1e-8, 1e-8)] * 3  # GRADIENT_SOLVER_TOL, tighter than CFG's 1e-6
     fp2 = FakePhysics()
     res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True, evaluate=fp2.evaluate,
                         forward=fp2.forward, settings=settings, solver_tol=1e-10)
     assert fp2.tolerances == [(1e-10, 1e-10)] * 2
     assert fp2.forward_tolerances == [(1e-10, 1e-10)]  # the verification, as the evaluations
-    expected = [{"from_iteration": 0, "newton_tol": 1e-6, "coupling_tol": 1e-6},
+    expected = [{"from_iteration": 0, "newton_tol": 1e-8, "coupling_tol": 1e-8},
                 {"from_iteration": 3, "newton_tol": 1e-10, "coupling_tol": 1e-10}]
     assert res.summary["gradient_solver_tolerances"] == expected
     assert json.loads((run / "checkpoint" / "problem.json").read_text())[
         "gradient_solver_tolerances"] == expected
     conv = np.genfromtxt(run / "convergence.csv", delimiter=",", names=True)
-    assert conv["gradient_solver_tol"].tolist() == [1e-6] * 3 + [1e-10] * 2
+    assert conv["gradient_solver_tol"].tolist() == [1e-8] * 3 + [1e-10] * 2
     fp3 = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True, evaluate=fp3.evaluate,
                   forward=fp3.forward, settings=settings)
@@ -260,13 +260,13 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     # last evaluation's tolerance still applies, and the verification is reused.
     fp4 = FakePhysics()
     s4 = optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True, evaluate=fp4.evaluate,
-                       forward=fp4.forward, settings=settings, solver_tol=1e-8).summary
+                       forward=fp4.forward, settings=settings, solver_tol=1e-9).summary
     assert fp4.calls == 0 and fp4.forward_calls == 0
-    assert s4["gradient_solver_tolerances"][-1] == {"from_iteration": 6, "newton_tol": 1e-8,
-                                                    "coupling_tol": 1e-8}
+    assert s4["gradient_solver_tolerances"][-1] == {"from_iteration": 6, "newton_tol": 1e-9,
+                                                    "coupling_tol": 1e-9}
     recs = read_evaluations(run / "checkpoint" / "evaluations.jsonl")
     assert [(r["newton_tol"], r["coupling_tol"]) for r in recs] == (
-        [(1e-6, 1e-6)] * 3 + [(1e-10, 1e-10)] * 3)
+        [(1e-8, 1e-8)] * 3 + [(1e-10, 1e-10)] * 3)
     assert s4["verification"]["agrees"]
 
 
@@ -278,6 +278,14 @@ def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
     assert fp.forward_tolerances == [(1e-6, 1e-6), (1e-9, 1e-9)]  # baseline, verification
     assert res.summary["gradient_solver_tolerances"] == [
         {"from_iteration": 0, "newton_tol": 1e-9, "coupling_tol": 1e-9}]
+    # A config tighter than GRADIENT_SOLVER_TOL keeps its own tolerances (and baseline).
+    fp = FakePhysics()
+    tight = with_overrides(CFG, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
+    res = optimize_case(tight, 1, "max-thrust", tmp_path / "tight", max_iter=2,
+                        evaluate=fp.evaluate, forward=fp.forward)
+    assert fp.tolerances == [(1e-10, 1e-10)] * 2
+    assert res.summary["gradient_solver_tolerances"] == [
+        {"from_iteration": 0, "newton_tol": 1e-10, "coupling_tol": 1e-10}]
     for bad in (0.0, 1.0, -1e-8, True, "1e-8"):
         fp = FakePhysics()
         with pytest.raises(ValueError, match=r"solver_tol = .* must be a number in \(0, 1\)"):
@@ -297,11 +305,11 @@ def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
     fp2 = FakePhysics()
     res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True,
                         evaluate=fp2.evaluate, forward=fp2.forward,
-                        mma_overrides={"asymin": 1e-3})
+                        mma_overrides={"asymin": 0.01})
     assert fp2.calls == 2
-    change = {"from_iteration": 3, "changed": {"mma.asymin": [0.01, 1e-3]}}
+    change = {"from_iteration": 3, "changed": {"mma.asymin": [1e-3, 0.01]}}
     assert res.summary["settings_changes"] == [change]
-    assert res.summary["settings"]["mma"]["asymin"] == 1e-3
+    assert res.summary["settings"]["mma"]["asymin"] == 0.01
     assert res.summary["settings"]["mma"]["kkt_tol"] == 0.0  # the stored run's, not the paper's
     fp3 = FakePhysics()
     res3 = optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True,
@@ -309,21 +317,21 @@ def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
     assert fp3.calls == 1 and res3.summary["settings_changes"] == [change]
     res4 = optimize_case(CFG, 1, "max-thrust", run, max_iter=7, resume=True,
                          evaluate=fp3.evaluate, forward=fp3.forward,
-                         mma_overrides={"asymin": 0.01})
+                         mma_overrides={"asymin": 1e-3})
     assert res4.summary["settings_changes"] == [
-        change, {"from_iteration": 6, "changed": {"mma.asymin": [1e-3, 0.01]}}]
+        change, {"from_iteration": 6, "changed": {"mma.asymin": [0.01, 1e-3]}}]
     finished = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40,
                              evaluate=fp3.evaluate, forward=fp3.forward)
     assert finished.summary["converged"]
     again = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40, resume=True,
                           evaluate=fp3.evaluate, forward=fp3.forward,
-                          mma_overrides={"asymin": 1e-3})  # finished: nothing runs or changes
+                          mma_overrides={"asymin": 0.01})  # finished: nothing runs or changes
     assert again.summary["settings_changes"] == []
     assert again.summary["settings"] == finished.summary["settings"]
     with pytest.raises(ValueError, match="asymin differ .* change_settings=True"):
         optimize_case(CFG, 1, "max-thrust", run, max_iter=8, resume=True,
                       evaluate=fp3.evaluate, forward=fp3.forward,
-                      settings=paper_run_settings(kkt_tol=0.0, f_tol=0.0, asymin=1e-3))
+                      settings=paper_run_settings(kkt_tol=0.0, f_tol=0.0, asymin=0.01))
 
 
 @pytest.mark.parametrize("overrides, needle", [

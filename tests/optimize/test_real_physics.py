@@ -35,8 +35,10 @@ from flapshell.runs import run_flexible
 @pytest.fixture
 def coarse_toml(tmp_path):
     path = tmp_path / "coarse.toml"
+    # solver tolerances at GRADIENT_SOLVER_TOL, the evaluations' own, so that the baseline and
+    # the verification run converge as tightly as the evaluations
     path.write_text("[wing]\nn_span = 8\nn_chord = 4\n[time]\nsteps_per_cycle = 30\n"
-                    "n_cycles = 1\n")
+                    "n_cycles = 1\n[solver]\nnewton_tol = 1e-8\ncoupling_tol = 1e-8\n")
     return path
 
 
@@ -55,7 +57,8 @@ def test_optimize_max_thrust_real_physics(tmp_path, coarse_toml, capsys):
     evals = [json.loads(line) for line in
              (out / "checkpoint" / "evaluations.jsonl").read_text().splitlines()]
     assert len(evals) == 1 and not evals[0]["failed"]
-    # The evaluator's start design against the independent baseline run.
+    # The evaluator's start design against the independent baseline run (same tolerances).
+    assert evals[0]["newton_tol"] == base["config"]["solver"]["newton_tol"] == 1e-8
     assert evals[0]["CT_ave"] == pytest.approx(base["CT_ave"], rel=1e-10)
     assert evals[0]["CP_ave"] == pytest.approx(base["CP_ave"], rel=1e-10)
     # Its peak stress is logged (regression: the same von_mises_summary as the baseline run).

@@ -47,7 +47,7 @@ def test_reproduce_writes_tables_figures_and_checks(tmp_path):
         assert f"{r['optimum']['CT_ave']:.4f} |" in text, key
         assert (f"{r['kkt_residual']:.1e} ({r['stationarity_residual']:.1e}), "
                 f"{'yes' if r['converged'] else 'no'} |") in text, key
-    assert "gradients at solver tol" not in text  # the config's tolerance throughout
+    assert "gradients at solver tol" not in text  # the default tolerance throughout
     checks = {c["claim"]: c for c in s["checks"]}
     mass_thrust = checks["mass constraint active for every thrust optimum (Eq. 28)"]
     assert mass_thrust["paper_holds"] and mass_thrust["flapshell_holds"] and mass_thrust["agrees"]
@@ -110,9 +110,14 @@ def test_tables_name_a_changed_gradient_solver_tolerance_and_mma_settings():
     from flapshell.optimize.reproduce import _changes_note
 
     cfg = {"solver": {"newton_tol": 1e-6}}
-    first = {"from_iteration": 0, "newton_tol": 1e-6, "coupling_tol": 1e-6}
+    first = {"from_iteration": 0, "newton_tol": 1e-8, "coupling_tol": 1e-8}  # a new run's default
     later = {"from_iteration": 75, "newton_tol": 1e-10, "coupling_tol": 1e-10}
     assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first]}) == ""
+    assert _changes_note({"config": {"solver": {"newton_tol": 1e-10}}, "gradient_solver_tolerances": [
+        {**later, "from_iteration": 0}]}) == ""  # the config's, tighter than the default
+    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [  # the runs before 1e-8
+        {**first, "newton_tol": 1e-6, "coupling_tol": 1e-6}]}) == (
+        "; gradients at solver tol 1e-06 from iteration 0")
     assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first, later]}) == (
         "; gradients at solver tol 1e-10 from iteration 75")
     assert _changes_note({"config": cfg, "gradient_solver_tolerances": [
