@@ -91,7 +91,8 @@ ACTIVE_TOL = 5e-3
 #: enough to make gradients wrong by a factor of two (docs/optimize.md, "Gradient outliers").
 #: Measured at case 2's thrust design of iteration 63: dCT/dh of root element 32 is -0.1365 per
 #: mm at 1e-6, -0.073202 at 1e-8 and -0.073202 at 1e-10 (central differences: -0.07298), for
-#: a forward run 1.23x (1e-8) or 2.3x (1e-10) as long as at 1e-6.
+#: a forward run 1.23x (1e-8) or 2.3x (1e-10) as long as at 1e-6 (at the uniform wing of
+#: case 1: 1.35x at 1e-8).
 GRADIENT_SOLVER_TOL = 1e-8
 #: Relative agreement required between the optimizer's last evaluation and the independent
 #: verification run of the saved thickness file (same forward solver: round-off expected).
@@ -740,7 +741,8 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     solver_tol : float, optional
         Newton and coupling tolerance of the gradient evaluations (:class:`MMAEvaluate`),
         in (0, 1); default: for a new run the tighter of ``cfg.solver``'s and
-        :data:`GRADIENT_SOLVER_TOL` (1e-8), the run's stored ones on a resume. On a resume another value applies from the next iteration on, and
+        :data:`GRADIENT_SOLVER_TOL` (1e-8), the run's stored ones on a resume. On a resume
+        another value applies from the next iteration on, and
         ``checkpoint/problem.json`` and the summary record from which iteration
         (``gradient_solver_tolerances``). The baseline keeps ``cfg.solver``; the verification
         run uses the tolerances of the last iteration's evaluation.

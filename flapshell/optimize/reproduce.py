@@ -33,8 +33,8 @@ from typing import Callable
 from flapshell.config import CASES, Config, with_overrides
 from .driver import OptimizationFailed, describe_change
 from .problems import (
-    ACTIVE_TOL, GRADIENT_SOLVER_TOL, PAPER_TABLE_2, PAPER_TABLE_3, PROBLEMS, STRESS_LIMIT_PA, VERIFY_TOL, PaperRow,
-    _atomic_write, _check_case, _check_resume, _json_default, describe_active, optimize_case,
+    ACTIVE_TOL, GRADIENT_SOLVER_TOL, PAPER_TABLE_2, PAPER_TABLE_3, PROBLEMS, STRESS_LIMIT_PA,
+    VERIFY_TOL, PaperRow, _atomic_write, _check_case, _check_resume, _json_default, describe_active, optimize_case,
     run_baseline,
 )
 
