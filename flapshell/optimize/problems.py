@@ -353,16 +353,16 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     """Driver settings used for the paper problems (scaled as in the module docstring).
 
     ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
-    next design close to converged ones), ``asymin = 1e-3`` (Svanberg's 0.01 held the
-    asymptotes of oscillating thin elements 0.0185 mm away, too far for MMA's approximation to
-    become curved enough: case 3's thrust run then cycled with period 2 for 28 iterations,
-    docs/optimize.md), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol = 1e-3`` (0.002 mm),
-    ``feas_tol = 1e-4``. The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
+    next design close to converged ones), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol =
+    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; Svanberg's ``asymin = 0.01`` (a run from the start
+    at 1e-3 let the asymptotes of 88 of case 1's 256 thrust variables collapse onto x by its
+    iteration 27, and the run crept; 1e-3 is the remedy for a limit cycle at a resume,
+    docs/optimize.md). The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
     unless :func:`optimize_case` gets ``solver_tol``. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.
     """
-    mma = MMASettings(**{"move": 0.2, "asymin": 1e-3, "kkt_tol": 1e-5, "f_tol": 1e-5,
-                         "x_tol": 1e-3, "feas_tol": 1e-4, **mma_overrides})
+    mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
+                         "feas_tol": 1e-4, **mma_overrides})
     return RunSettings(mma=mma, max_iter=max_iter)
 
 
