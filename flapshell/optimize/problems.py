@@ -354,10 +354,9 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
 
     ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
     next design close to converged ones), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol =
-    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; Svanberg's ``asymin = 0.01`` (a run from the start
-    at 1e-3 let the asymptotes of 88 of case 1's 256 thrust variables collapse onto x by its
-    iteration 27, and the run crept; 1e-3 is the remedy for a limit cycle at a resume,
-    docs/optimize.md). The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
+    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; Svanberg's ``asymin = 0.01`` (1e-3 from the start
+    gave case 1's thrust run the same iterates through iteration 23; it is the remedy for a
+    limit cycle at a resume, docs/optimize.md). The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
     unless :func:`optimize_case` gets ``solver_tol``. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.
     """
