@@ -11,18 +11,18 @@ A short warm-up run compiles the kernels first.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import resource
 import time
-from pathlib import Path
 
 import numpy as np
 
 import flapshell
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import simulate_coupled
+
+from _report import save
 
 
 def main() -> None:
@@ -50,11 +50,7 @@ def main() -> None:
         "peak_rss_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "version": flapshell.__version__,
     }
-    for k, v in out.items():
-        print(f"{k:34s} {v}")
-    path = Path(__file__).parent / "results" / "bench_coupled.json"
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {path}")
+    save("bench_coupled", out)
 
 
 if __name__ == "__main__":

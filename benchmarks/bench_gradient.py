@@ -13,12 +13,10 @@ A one-cycle warm-up compiles the kernels and the JAX relations first.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import resource
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -26,6 +24,8 @@ import flapshell
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import simulate_coupled
 from flapshell.sensitivity import adjoint_gradients, direct_derivatives
+
+from _report import save
 
 
 def main() -> None:
@@ -66,11 +66,7 @@ def main() -> None:
         "peak_rss_MiB_after_adjoint": rss_adj,
         "version": flapshell.__version__,
     }
-    for k, v in out.items():
-        print(f"{k:34s} {v}")
-    path = Path(__file__).parent / "results" / "bench_gradient.json"
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {path}")
+    save("bench_gradient", out)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,8 @@ import os
 import platform
 import subprocess
 import sys
-from pathlib import Path
+
+from _report import save
 
 POLICIES = ("ACTIVE", "PASSIVE")
 
@@ -69,11 +70,7 @@ def main() -> None:
         "speedup_adjoint": a["adjoint_s"] / p["adjoint_s"],
         "relative_difference_CT_CP": max(abs(a[k] - p[k]) / abs(a[k]) for k in ("CT", "CP")),
     }
-    for k, v in out.items():
-        print(f"{k:34s} {v}")
-    path = Path(__file__).parent / "results" / "bench_threads.json"
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"saved {path}")
+    save("bench_threads", out)
 
 
 if __name__ == "__main__":
