@@ -183,9 +183,10 @@ def read_thickness(path: str | Path, n_elements: int, lo: float = 1e-6, hi: floa
     return t
 
 
-def von_mises_summary(res, cfg: Config) -> tuple[np.ndarray, dict]:
+def von_mises_summary(res, cfg: Config, u_hist: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Peak von Mises stress of a coupled run ``res`` (:func:`~flapshell.coupling.simulate_coupled`).
 
+    ``u_hist`` : the run's displacement history (n_t, n_nodes, 6), if the caller has it.
     Returns the (n_el,) peak per element over the run (Pa) and ``max_von_mises_Pa``,
     ``max_von_mises_t_over_T``, ``max_von_mises_last_cycle_Pa`` and
     ``max_von_mises_last_cycle_t_over_T``: over the whole run and over its last cycle, the
@@ -193,7 +194,8 @@ def von_mises_summary(res, cfg: Config) -> tuple[np.ndarray, dict]:
     """
     from flapshell.structure import outputs
 
-    u_hist = np.array([s.u for s in res.steps])
+    if u_hist is None:
+        u_hist = np.array([s.u for s in res.steps])
     n = cfg.time.steps_per_cycle
     vm_hist = outputs.von_mises_history(res.extra["model"], u_hist)  # (n_t, n_el), computed once
     vm_el, vm_max, k_vm = outputs.peak_of(vm_hist)
@@ -226,7 +228,8 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     res = simulate_coupled(cfg, thickness=t_el, progress=_progress(cfg.time.n_steps, progress, "aeroelastic"))
     h = coupled_histories(res)
     n = cfg.time.steps_per_cycle
-    vm_el, stress = von_mises_summary(res, cfg)
+    u_hist = np.array([s.u for s in res.steps])  # the stress and the VTK fields share it
+    vm_el, stress = von_mises_summary(res, cfg, u_hist)
     mass_pair = 2.0 * float(np.sum(mesh.element_areas() * t_el) * cfg.material.density)
     coef = {k: h[k] for k in ("CL", "CT", "CP")}
     summary: dict[str, Any] = {
@@ -262,7 +265,7 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         with results_folder(out) as tmp:
             write_summary(tmp, summary)
             write_history(tmp, h)
-            write_fields(tmp, t=res.t, u=np.array([s.u for s in res.steps]), gamma=np.array([s.gamma for s in res.steps]),
+            write_fields(tmp, t=res.t, u=u_hist, gamma=np.array([s.gamma for s in res.steps]),
                          thickness=t_el, von_mises_peak_Pa=vm_el)
             plot_force_history(tt, {"flexible CL": h["CL"], "flexible CT": h["CT"]}, tmp / "force_history.png",
                                marks=marks, title=f"Flexible wing, case {res.extra['case']}")

@@ -42,15 +42,16 @@ import numpy as np
 from numba.core import types as nbt
 from numba.extending import intrinsic
 
-# Numba's default threading layer on Linux is OpenMP (GNU libgomp), whose idle threads by default
-# spin (300000 iterations of GOMP_SPINCOUNT) after each parallel kernel before they sleep. A
-# coupled run alternates every few hundred microseconds between these kernels and JAX / SuperLU
-# work, so the spinning threads took the cores from that work, and JAX's own pool slowed the
-# next kernel. Passive waiting (idle threads sleep at once) made a forward run of the paper
-# problem 2.0x and an evaluation of C_T and its gradient 1.9x faster on the 2-core development
-# machine (docs/performance.md, "Thread wait policy"; benchmarks/bench_threads.py). libgomp reads the variable when it is loaded,
-# which Numba does at the first parallel kernel call (not at import), so it is set here,
-# unless the user has set it.
+# Numba's default threading layer on Linux is OpenMP (GNU libgomp), whose idle threads by
+# default spin (300000 iterations of GOMP_SPINCOUNT) after each parallel kernel before they
+# sleep. A coupled run alternates every few hundred microseconds between these kernels and
+# JAX / SuperLU work, so the spinning threads took the cores from that work, and JAX's own
+# pool slowed the next kernel. Passive waiting (idle threads sleep at once) made a forward run
+# of the paper problem 2.0x and an evaluation of C_T and its gradient 1.9x faster on the
+# 2-core development machine (docs/performance.md, "Thread wait policy";
+# benchmarks/bench_threads.py). libgomp reads the variable when it is loaded, which Numba
+# does at the first parallel kernel call (not at import), so it is set here, unless the user
+# has set it.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 FOUR_PI = 4.0 * math.pi
