@@ -101,9 +101,34 @@ def wing_inertial(mesh: WingMesh, u: np.ndarray, v: np.ndarray, t: float, cfg: C
     return mesh.grid(x), mesh.grid(V), R
 
 
+# A Newton attempt whose residual norm grows to this multiple of its first one is abandoned for
+# the next attempt (``gen_alpha_step(divergence_ratio=...)``). The diverging first attempts of
+# thin designs grew 190-2300x by their 4th-8th iteration and went on to 1e7-4e8 over all 25
+# iterations; converging attempts rose at most 35x above their first residual (start-up
+# step 1). The last, damped attempt runs to its iteration limit.
+DIVERGENCE_RATIO = 1e3
+
+
 def _pressure_change(dp: np.ndarray, dp_prev: np.ndarray) -> float:
     scale = max(float(np.linalg.norm(dp)), 1e-300)
     return float(np.linalg.norm(dp - dp_prev)) / scale
+
+
+def _predictor(steps: list, state, dt: float) -> np.ndarray:
+    """First guess of u_i (n_nodes, 6): the first aerodynamic solve's geometry and Newton's start.
+
+    Quadratic extrapolation of the last three converged steps, 3 u_{i-1} - 3 u_{i-2} + u_{i-3}
+    (error O(dt^3)), once they exist; the velocity predictor u_{i-1} + dt v_{i-1} before. All
+    predictors converge to the same step (the tolerance is on the residual). Against the
+    velocity predictor, over the 200 steps at tolerance 1e-8: thin-root optimization iterates
+    (case 1 at iteration 20 of a fresh run, case 2's and case 3's thrust iterates 63 and 100)
+    took 7-18 % fewer Newton factorizations and 3-11 failed first attempts fewer; the uniform
+    wing took 3 % more. The Newmark predictor u + dt v + dt^2 a / 2 was worse at the thin
+    design (31 failed attempts against 12).
+    """
+    if len(steps) >= 3:
+        return 3.0 * state.u - 3.0 * steps[-2].u + steps[-3].u
+    return state.u + dt * state.v
 
 
 def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_guess, modified: bool, factor):
@@ -111,7 +136,7 @@ def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_
 
     Up to three attempts, each tried only when the one before failed:
 
-    1. Newton from ``u_guess`` (the velocity predictor, or the previous sub-iteration), modified
+    1. Newton from ``u_guess`` (:func:`_predictor`, or the previous sub-iteration), modified
        Newton on later sub-iterations;
     2. full Newton from the constant predictor u_n. At 0.3 mm root thickness the velocity
        predictor of a start-up step overshot and Newton oscillated (4.8e3 -> 8.4e3 -> 5.5e3 ...
@@ -125,16 +150,19 @@ def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_
        moments, ordinary Newton steps raise it briefly, and halving them stalled even the
        first step of the coarse test wing (0.1097 -> 0.1091 -> 0.1089 ...).
 
-    Every attempt solves the same equations to the same tolerance, so the converged step is
-    the same root and the adjoint is unaffected; the later attempts only run where the first
-    would have raised, so designs that converged before give bit-identical results. When all
-    fail, the error carries the three residual histories.
+    The first two attempts give up once their residual norm exceeds :data:`DIVERGENCE_RATIO`
+    times their first one. Every attempt solves the same equations to the same tolerance, so
+    the converged step is the same root (to that tolerance) and the adjoint is unaffected; the
+    later attempts only run where the one before failed. When all fail, the error carries the
+    three residual histories.
     """
     kw = dict(params=gp, frame=frame, external_force=f_ext, tol=cfg.solver.newton_tol, step_index=i)
     max_iter = cfg.solver.max_newton_iter
     attempts = (
-        ("predictor", dict(u_guess=u_guess, modified=modified, factor=factor, max_iter=max_iter)),
-        ("retry from u_n", dict(u_guess=state.u, modified=False, factor=None, max_iter=max_iter)),
+        ("predictor", dict(u_guess=u_guess, modified=modified, factor=factor, max_iter=max_iter,
+                           divergence_ratio=DIVERGENCE_RATIO)),
+        ("retry from u_n", dict(u_guess=state.u, modified=False, factor=None, max_iter=max_iter,
+                                divergence_ratio=DIVERGENCE_RATIO)),
         ("damped retry from u_n", dict(u_guess=state.u, modified=False, factor=None,
                                        max_iter=2 * max_iter, max_backtracks=12, backtrack_growth=2.0)),
     )
@@ -191,7 +219,7 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     iterator = range(1, n_steps + 1) if progress is None else progress
     for i in iterator:
         t = i * dt
-        u_k = state.u + dt * state.v  # velocity predictor (Newton backtracking keeps it robust)
+        u_k = _predictor(steps, state, dt)
         dp_prev = None
         factor = None
         hist: list[float] = []

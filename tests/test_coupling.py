@@ -86,14 +86,15 @@ def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
 
     def flaky(model, state, dt, **kw):
         if kw.get("step_index") == 3 and len(seen) < 3:
-            seen.append(kw.get("backtrack_growth", 10.0))
+            seen.append((kw.get("backtrack_growth", 10.0), kw.get("divergence_ratio")))
             if len(seen) < 3:
                 raise solvers.NewtonConvergenceError(3, 25, [1.0, 2.0])
         return orig(model, state, dt, **kw)
 
     monkeypatch.setattr(solvers, "gen_alpha_step", flaky)
     got = simulate_coupled(cfg)
-    assert seen == [10.0, 10.0, 2.0]  # predictor, u_n, damped
+    # predictor, u_n (both abandoned early on divergence), damped (run to its limit)
+    assert seen == [(10.0, 1e3), (10.0, 1e3), (2.0, None)]
     scale = np.max(np.abs([s.u for s in ref.steps]))
     for a, b in zip(ref.steps, got.steps):
         assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale

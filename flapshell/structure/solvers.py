@@ -52,14 +52,15 @@ class NewtonConvergenceError(RuntimeError):
     """Newton did not converge: carries the step, the iteration count and the residual history."""
 
     def __init__(self, step, iterations: int, residual_history, what: str = "time step",
-                 attempts: str | None = None):
+                 attempts: str | None = None, reason: str | None = None):
         self.step = step
         self.iterations = iterations
         self.residual_history = list(residual_history)
         hist = ", ".join(f"{r:.3e}" for r in self.residual_history)
         tried = f" (tried: {attempts})" if attempts else ""
+        why = f" ({reason})" if reason else ""
         super().__init__(f"Newton did not converge at {what} {step} after {iterations} iterations"
-                         f"{tried}; residual norms: [{hist}]")
+                         f"{why}{tried}; residual norms: [{hist}]")
 
 
 class GenAlphaParameters(NamedTuple):
@@ -435,7 +436,7 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
                    tol: float = 1e-6, atol: float = 0.0, max_iter: int = 25, step_index=None, u_guess=None,
                    modified: bool = False, tangent_refresh_ratio: float = 0.25, predictor: str = "newmark",
                    max_backtracks: int = 6, backtrack_growth: float = 10.0,
-                   factor=None) -> tuple[DynamicState, StepReport]:
+                   divergence_ratio: float | None = None, factor=None) -> tuple[DynamicState, StepReport]:
     """Advance one generalized-alpha step from ``state`` (the single-step API for the coupling).
 
     Parameters
@@ -463,6 +464,9 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         times is halved up to this many times (0: plain Newton).
     backtrack_growth : residual growth factor that triggers a halving (default 10; the
         coupling's last, damped retry uses 2). >= 1.
+    divergence_ratio : None (default: run to ``max_iter``), or give up as soon as a residual
+        norm exceeds this multiple of the first one (> 1), so that a caller with a better
+        fallback does not spend ``max_iter`` iterations on a divergence.
     factor : with ``modified=True``, a factorization to start from (``StepReport.factor`` of an
         earlier call on the same step, e.g. the previous aeroelastic sub-iteration).
     modified : False: full Newton (AD tangent re-assembled and factorized every iteration).
@@ -481,6 +485,8 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
     """
     if not backtrack_growth >= 1.0:
         raise ValueError(f"backtrack_growth = {backtrack_growth!r} must be >= 1")
+    if divergence_ratio is not None and not divergence_ratio > 1.0:
+        raise ValueError(f"divergence_ratio = {divergence_ratio!r} must be None or > 1")
     am, af, beta, gamma = params
     omega, omega_dot = (np.zeros(3), np.zeros(3)) if frame is None else frame.rates(state.t + (1.0 - af) * dt)
     offset = np.zeros(3) if frame is None else np.asarray(frame.offset, dtype=float)
@@ -529,6 +535,10 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
             break
         if it == max_iter:
             raise NewtonConvergenceError(step_index, it, res_hist)
+        if divergence_ratio is not None and nr > divergence_ratio * res_hist[0]:
+            raise NewtonConvergenceError(step_index, it, res_hist, reason=(
+                f"diverged: residual norm {nr / res_hist[0]:.3g} times the first, above "
+                f"divergence_ratio = {divergence_ratio:g}"))
         slow = len(res_hist) > 1 and nr > tangent_refresh_ratio * res_hist[-2]
         if lu is None or not modified or slow:
             t0 = _time.perf_counter()

@@ -115,6 +115,29 @@ def test_gen_alpha_step_rejects_backtrack_growth_below_one():
                                backtrack_growth=0.5)
 
 
+def test_divergence_ratio_gives_up_early():
+    """``divergence_ratio`` ends an attempt at the first residual norm above that multiple of
+    the first one, and says so; without it the same step runs on (here it even converges: a
+    suddenly applied tip load with a long step and no backtracking, whose first update grows
+    the residual norm 6400-fold), which is why the coupling uses a large ratio, and never on
+    its last attempt."""
+    model = vs._strip(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)
+    f = np.zeros((model.n_nodes, 6))
+    f[nodes_where(model.nodes, 0, 10.0), 2] = 2.0
+    state = solvers.initial_state(model)
+    kw = dict(params=solvers.gen_alpha_parameters(0.5), external_force=f, predictor="constant",
+              max_backtracks=0, step_index=1)
+    _, rep = solvers.gen_alpha_step(model, state, 1.0, **kw)
+    hist = rep.residual_history
+    assert rep.iterations <= 12 and hist[1] > 1e3 * hist[0]
+    with pytest.raises(solvers.NewtonConvergenceError, match=r"after 1 iterations \(diverged: residual norm "
+                       r"[0-9.e+]+ times the first, above divergence_ratio = 1000\)") as err:
+        solvers.gen_alpha_step(model, state, 1.0, divergence_ratio=1e3, **kw)
+    assert err.value.residual_history == pytest.approx(hist[:2], rel=1e-12)
+    with pytest.raises(ValueError, match=r"divergence_ratio = 1.0 must be None or > 1"):
+        solvers.gen_alpha_step(model, state, 1.0, divergence_ratio=1.0, **kw)
+
+
 def test_follower_load_auto_jacobian_converges_quadratically():
     """A follower (normal-to-element-0) tip load with the jax.jacfwd load Jacobian: Newton keeps
     quadratic convergence (the last residual ratios drop fast)."""
