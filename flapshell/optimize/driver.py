@@ -94,6 +94,13 @@ class RunSettings:
         move limit for good (the rule of flapshell before 2026-12-15, under which the case-2
         thrust run of ``results/paper`` stalled at a move limit of 0.0016 after seven
         failures). [1, 10].
+    move_adapt : bool
+        Also shrink the move limit by ``move_shrink`` after an iteration whose objective is
+        worse than the previous iteration's while both are feasible (``feas_tol``): an
+        oscillating objective means the step is longer than the MMA approximation can follow
+        (a move-limit rule of the trust-region kind; Wujek & Renaud, AIAA J. 36 (1998)
+        1911-1921). The move limit then regrows by ``move_regrow`` after each iteration that
+        improves. False (the default) shrinks only after failed evaluations.
     """
 
     mma: MMASettings = field(default_factory=MMASettings)
@@ -102,6 +109,7 @@ class RunSettings:
     step_back: float = 0.5
     move_shrink: float = 0.5
     move_regrow: float = 2.0
+    move_adapt: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.mma, MMASettings):
@@ -117,6 +125,8 @@ class RunSettings:
         v = self.move_regrow
         if not (isinstance(v, (int, float)) and 1.0 <= v <= 10.0):
             raise ValueError(f"move_regrow = {v!r} is outside its allowed range [1, 10]")
+        if not isinstance(self.move_adapt, (bool, np.bool_)):
+            raise ValueError(f"move_adapt = {self.move_adapt!r} must be True or False")
 
     def to_dict(self) -> dict:
         """JSON-serialisable form (tuples become lists)."""
@@ -470,7 +480,13 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
                     settings.step_back, state.move, move,
                 )
                 state = replace(state, x=x_trial, move=move)
-        if n_failed == 0 and state.move < settings.mma.move and settings.move_regrow > 1.0:
+        if n_failed == 0 and settings.move_adapt and records and _worse(f0, fval, records[-1], settings.mma):
+            move = state.move * settings.move_shrink
+            logger.info("iteration %d: objective %.10g worse than %.10g at a feasible pair, move "
+                        "limit %.3g -> %.3g", state.iteration, f0, float(records[-1]["f0"]),
+                        state.move, move)
+            state = replace(state, move=move)
+        elif n_failed == 0 and state.move < settings.mma.move and settings.move_regrow > 1.0:
             move = min(settings.mma.move, state.move * settings.move_regrow)
             logger.info("iteration %d: move limit %.3g -> %.3g (evaluated at the first try)",
                         state.iteration, state.move, move)
@@ -506,6 +522,14 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     if not records:
         raise ValueError(f"max_iter = {settings.max_iter} leaves nothing to run in {out_dir}")
     return _result(records[-1], out_dir, n_failed_total)
+
+
+def _worse(f0: float, fval, prev: dict, mma: MMASettings) -> bool:
+    """True when ``f0`` exceeds the previous record's objective and both iterates are feasible."""
+    fval = np.atleast_1d(np.asarray(fval, dtype=float))
+    violation = float(max(0.0, np.max(mma.constraint_scales(fval.size) * fval))) if fval.size else 0.0
+    return (f0 > float(prev["f0"]) and violation <= mma.feas_tol
+            and float(prev["max_violation"]) <= mma.feas_tol)
 
 
 def _result(rec: dict, out_dir: Path, n_failed_total: int) -> MMAResult:

@@ -262,6 +262,32 @@ def test_move_regrow_one_keeps_the_reduced_move_limit(tmp_path):
     np.testing.assert_array_equal(hist["move"], [0.5, 0.5] + [0.25] * 6)
 
 
+def test_move_adapt_shrinks_after_a_worse_feasible_objective(tmp_path, caplog):
+    """move_adapt: an iteration whose (feasible) objective is worse than the previous one's
+    halves the move limit before its step; improving iterations regrow it; without the
+    option the same evaluations keep the full move limit."""
+    def bumped(x):
+        f0, df0, fv, dfv = toy(x)
+        calls["n"] += 1
+        return (f0 + 5.0 if calls["n"] == 5 else f0), df0, fv, dfv
+
+    calls = {"n": 0}
+    mma = MMASettings(feas_tol=1e-4)
+    run_mma(bumped, TOY_X0, *TOY_BOUNDS, RunSettings(mma=mma, max_iter=6), tmp_path / "plain")
+    assert set(read_history(tmp_path / "plain")["move"]) == {0.5}
+    calls["n"] = 0
+    with caplog.at_level(logging.INFO, logger="flapshell.optimize.driver"):
+        run_mma(bumped, TOY_X0, *TOY_BOUNDS, RunSettings(mma=mma, max_iter=6, move_adapt=True),
+                tmp_path / "adapt")
+    hist = read_history(tmp_path / "adapt")
+    assert hist["max_violation"][3] <= 1e-4 and hist["max_violation"][4] <= 1e-4
+    np.testing.assert_array_equal(hist["move"], [0.5, 0.5, 0.5, 0.5, 0.25, 0.5])
+    assert any("iteration 4: objective" in r.getMessage() and "move limit 0.5 -> 0.25" in r.getMessage()
+               for r in caplog.records)
+    with pytest.raises(ValueError, match="move_adapt = 1 must be True or False"):
+        RunSettings(move_adapt=1)
+
+
 def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
     """A settings.json in the flat format of the driver before settings changes, without
     move_regrow (written before it existed), resumes with the requested value and a warning;
