@@ -105,7 +105,8 @@ def wing_inertial(mesh: WingMesh, u: np.ndarray, v: np.ndarray, t: float, cfg: C
 # the next attempt (``gen_alpha_step(divergence_ratio=...)``). The diverging first attempts of
 # thin designs grew 190-2300x by their 4th-8th iteration and went on to 1e7-4e8 over all 25
 # iterations; converging attempts rose at most 35x above their first residual (start-up
-# step 1). The last, damped attempt runs to its iteration limit.
+# step 1). In 58 evaluations of a fresh case 1 thrust run the 108 abandoned first attempts
+# stopped after a median of 8 iterations (2-17). The last, damped attempt runs to its limit.
 DIVERGENCE_RATIO = 1e3
 
 
@@ -122,8 +123,8 @@ def _predictor(steps: list, state, dt: float) -> np.ndarray:
     predictors converge to the same step (the tolerance is on the residual). Against the
     velocity predictor, over the 200 steps at tolerance 1e-8: thin-root optimization iterates
     (case 1 at iteration 20 of a fresh run, case 2's and case 3's thrust iterates 63 and 100)
-    took 7-18 % fewer Newton factorizations and 3-11 failed first attempts fewer; the uniform
-    wing took 3 % more. The Newmark predictor u + dt v + dt^2 a / 2 was worse at the thin
+    took 7-18 % fewer Newton factorizations (failed attempts included) and 3-11 fewer failed
+    first attempts; the uniform wing took 3 % more. The Newmark predictor u + dt v + dt^2 a / 2 was worse at the thin
     design (31 failed attempts against 12).
     """
     if len(steps) >= 3:
