@@ -100,7 +100,10 @@ class RunSettings:
         oscillating objective means the step is longer than the MMA approximation can follow
         (a move-limit rule of the trust-region kind; Wujek & Renaud, AIAA J. 36 (1998)
         1911-1921). The move limit then regrows by ``move_regrow`` after each iteration that
-        improves. False (the default) shrinks only after failed evaluations.
+        improves. False (the default) shrinks only after failed evaluations. Tried on the paper
+        problems (docs/optimize.md, "Fresh runs, session 10"): it kept case 1's thrust run out
+        of its early oscillation but not out of the slow tail, and near case 2's power optimum
+        it shortened steps that were still making progress.
     """
 
     mma: MMASettings = field(default_factory=MMASettings)
