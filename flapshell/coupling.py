@@ -124,8 +124,8 @@ def _predictor(steps: list, state, dt: float) -> np.ndarray:
     velocity predictor, over the 200 steps at tolerance 1e-8: thin-root optimization iterates
     (case 1 at iteration 20 of a fresh run, case 2's and case 3's thrust iterates 63 and 100)
     took 7-18 % fewer Newton factorizations (failed attempts included) and 3-11 fewer failed
-    first attempts; the uniform wing took 3 % more. The Newmark predictor u + dt v + dt^2 a / 2 was worse at the thin
-    design (31 failed attempts against 12).
+    first attempts; the uniform wing took 3 % more. The Newmark predictor
+    u + dt v + dt^2 a / 2 was worse at the thin design (31 failed attempts against 12).
     """
     if len(steps) >= 3:
         return 3.0 * state.u - 3.0 * steps[-2].u + steps[-3].u

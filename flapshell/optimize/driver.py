@@ -40,7 +40,7 @@ from typing import Callable
 
 import numpy as np
 
-from .mma import MMAInfo, MMASettings, MMAState, mma_init, mma_update, stopping_reason
+from .mma import MMAInfo, MMASettings, MMAState, mma_init, mma_update, scaled_violation, stopping_reason
 
 logger = logging.getLogger(__name__)
 
@@ -529,9 +529,7 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
 
 def _worse(f0: float, fval, prev: dict, mma: MMASettings) -> bool:
     """True when ``f0`` exceeds the previous record's objective and both iterates are feasible."""
-    fval = np.atleast_1d(np.asarray(fval, dtype=float))
-    violation = float(max(0.0, np.max(mma.constraint_scales(fval.size) * fval))) if fval.size else 0.0
-    return (f0 > float(prev["f0"]) and violation <= mma.feas_tol
+    return (f0 > float(prev["f0"]) and scaled_violation(fval, mma) <= mma.feas_tol
             and float(prev["max_violation"]) <= mma.feas_tol)
 
 

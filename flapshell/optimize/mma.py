@@ -523,6 +523,16 @@ def solve_subproblem(p0, q0, P, Q, b, low, upp, alpha, beta, a0, a, c, d,
 # KKT residual of the original (scaled) problem
 # ---------------------------------------------------------------------------------------------
 
+def scaled_violation(fval, settings: MMASettings) -> float:
+    """``max(0, max_i c_i f_i)`` of the constraint values ``fval`` (m,) scaled by
+    ``settings.constraint_scales``; 0 for an unconstrained problem (the ``max_violation`` of
+    :class:`MMAInfo`, compared with ``feas_tol``)."""
+    fval = np.atleast_1d(np.asarray(fval, dtype=float))
+    if not fval.size:
+        return 0.0
+    return float(max(0.0, np.max(settings.constraint_scales(fval.size) * fval)))
+
+
 def kkt_residual(x, y, z, lam, xsi, eta, mu, zet, s, xmin, xmax, df0dx, fval, dfdx,
                  a0, a, c, d) -> tuple[float, float]:
     """KKT residual of the artificial-variable problem (notes eq. (1.2)) at ``x``.
@@ -748,7 +758,7 @@ def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
     dfs = fscale[:, None] * dfdx
 
     # Stopping test at x^k with the multipliers of the subproblem that produced x^k.
-    max_violation = float(max(0.0, np.max(fs))) if m else 0.0
+    max_violation = scaled_violation(fval, settings)
     if state.has_multipliers and state.lam.size != m:
         raise ValueError(
             f"fval has m = {m} constraints; the previous iterations had {state.lam.size}")

@@ -96,19 +96,20 @@ def segment_strengths_transpose(s_bar: np.ndarray, m: int, n: int) -> np.ndarray
 
 
 def _far_masks(r: int, ns: int) -> tuple[np.ndarray, np.ndarray]:
-    """Boolean masks over the segments of the wake lattice [TE; W] (r rings deep).
+    """Disjoint boolean masks over the segments of the wake lattice [TE; W] (r rings deep).
 
-    far : segments that do not touch the trailing edge (all but spanwise row 0 and the
-    chordwise segments of ring row 0). streamwise_far : the chordwise ones among them.
+    The far wake is every segment that does not touch the trailing edge (all but spanwise
+    row 0 and the chordwise segments of ring row 0). span_far : its spanwise segments;
+    stream : its chordwise (streamwise) ones. Each far segment is in exactly one, so the
+    kernels see it once; far-wake sums are span_far + stream.
     """
     n_sp = n_spanwise_segments(r, ns)
     n_seg = n_sp + r * (ns + 1)
-    far = np.ones(n_seg, dtype=bool)
-    far[:ns] = False
-    far[n_sp:n_sp + ns + 1] = False
-    stream = far.copy()
-    stream[:n_sp] = False
-    return far, stream
+    span_far = np.zeros(n_seg, dtype=bool)
+    span_far[ns:n_sp] = True
+    stream = np.zeros(n_seg, dtype=bool)
+    stream[n_sp + ns + 1:] = True
+    return span_far, stream
 
 
 class AdjointConvergenceError(RuntimeError):
@@ -345,19 +346,16 @@ class StepLinearization:
         wa, wb = lattice_segments(self.wake_grid)
         wg = segment_strengths(self.Gw)
         self.wa, self.wb, self.wg = wa, wb, wg
-        far, stream = _far_masks(r, ns)
-        # The streamwise set is part of the far set: far = span_far + stream, disjoint, so each
-        # far segment passes through the kernels once (34 % less work than far and stream).
-        self.span_far, self.stream = far & ~stream, stream
+        self.span_far, self.stream = span_far, stream = _far_masks(r, ns)
         grad_v = np.zeros((colloc0.shape[0], 3, 3))
         grad_w = np.zeros_like(grad_v)
         v_far = np.zeros_like(colloc0)
         w_far = np.zeros_like(colloc0)
-        for mask, val, grad in ((stream, w_far, grad_w), (self.span_far, v_far, grad_v)):
+        for mask, val, grad in ((stream, w_far, grad_w), (span_far, v_far, grad_v)):
             if mask.any():  # velocity and its gradient at the collocation points, one pass
                 val[:], grad[:] = segment_velocity_gradients(colloc0, wa[mask], wb[mask], wg[mask],
                                                              core, mirror)
-        v_far += w_far
+        v_far += w_far  # the far-wake velocity sums both sets
         grad_v += grad_w
         self.colloc0 = colloc0
         self.c = StepConstants(np.asarray(R), np.asarray(om_in), np.asarray(frame.rates(t)[0]), np.asarray(colloc0),
