@@ -2,8 +2,9 @@
 
 An MMA iteration costs one evaluation: the forward aeroelastic run (paper mesh, 256 elements,
 4 cycles of 50 steps) and the adjoint gradients of C_T (thrust problems) or of C_T and C_P
-(power problems), at the solver tolerance of the optimization runs
-(:data:`~flapshell.optimize.problems.GRADIENT_SOLVER_TOL`). The designs are the uniform wing
+(power problems), at the solver tolerances of the optimization runs
+(:data:`~flapshell.optimize.problems.GRADIENT_SOLVER_TOL` for Newton and the coupling,
+:data:`~flapshell.optimize.problems.ADJOINT_TOL` for the adjoint's linear solves). The designs are the uniform wing
 and committed iterates of ``results/paper`` (thin-root thrust designs, where the structural
 Newton works hardest, and a power design). Each design is evaluated once, after a one-cycle
 warm-up that compiles the kernels, in this one process; the record gives the forward and
@@ -62,7 +63,7 @@ def main() -> None:
     import flapshell
     from flapshell.config import Config, with_overrides
     from flapshell.optimize.driver import load_iteration
-    from flapshell.optimize.problems import GRADIENT_SOLVER_TOL
+    from flapshell.optimize.problems import ADJOINT_TOL, GRADIENT_SOLVER_TOL
     from flapshell.sensitivity import evaluate
 
     flapshell.enable_x64()
@@ -75,10 +76,11 @@ def main() -> None:
         cfg = with_overrides(Config(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
         x = None if ckpt is None else load_iteration(ROOT / "results" / "paper" / ckpt, it)["x"] * 1e-3
-        evaluate(with_overrides(cfg, time={"n_cycles": 1}), thickness=x, functions=functions)
+        evaluate(with_overrides(cfg, time={"n_cycles": 1}), thickness=x, functions=functions,
+                 tol=ADJOINT_TOL)
         counter.n = 0
         t0 = time.perf_counter()
-        ev = evaluate(cfg, thickness=x, functions=functions, keep_run=True)
+        ev = evaluate(cfg, thickness=x, functions=functions, keep_run=True, tol=ADJOINT_TOL)
         wall = time.perf_counter() - t0
         steps = ev.run.steps[1:]
         rec = {
@@ -96,6 +98,7 @@ def main() -> None:
     out = {
         "machine": f"{platform.processor() or platform.machine()}, {platform.system()}",
         "solver_tol": tol,
+        "adjoint_tol": ADJOINT_TOL,
         "designs": records,
         "total_evaluation_s": round(sum(r["evaluation_s"] for r in records), 1),
         "peak_rss_MiB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),

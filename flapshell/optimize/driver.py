@@ -12,7 +12,9 @@ Checkpoint format (``out_dir``)
     resume that changed the settings (``change_settings``); other bounds are always refused.
 ``iterations/iter_KKKK.npz``
     One file per completed iteration ``K``: ``x`` (the evaluated design), ``f0``, ``df0dx``,
-    ``fval``, ``dfdx`` (unscaled functions and gradients at ``x``), ``kkt``, ``rel_change``,
+    ``fval``, ``dfdx`` (unscaled functions and gradients at ``x``), ``kkt``, ``stationarity``
+    (the KKT residual with the best multipliers; absent in checkpoints written before
+    2026-12-16), ``rel_change``,
     ``step``, ``max_violation``, ``n_failed`` (failed evaluations before this one succeeded),
     ``converged``, ``low``/``upp``/``move`` (asymptotes and move limit that produced the next
     design) and the full next :class:`~flapshell.optimize.mma.MMAState` as ``state_<field>``.
@@ -32,6 +34,7 @@ from dataclasses import dataclass, field, replace
 import io
 import json
 import logging
+import math
 import os
 from pathlib import Path
 import re
@@ -438,8 +441,11 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
             logger.info("resuming from iteration %d in %s", int(last["iteration"]), out_dir)
             _write_history(out_dir, records)
             if bool(last["converged"]):
-                if stopping_reason(settings.mma, *(float(last[k]) for k in (
-                        "max_violation", "kkt", "rel_change", "step"))):
+                # checkpoints written before the best multipliers' residual entered the
+                # rule do not hold it: their test is MMA's residual alone
+                stat = float(last["stationarity"]) if "stationarity" in last else math.inf
+                if stopping_reason(settings.mma, float(last["max_violation"]), float(last["kkt"]),
+                                   stat, float(last["rel_change"]), float(last["step"])):
                     if len(segments) > 1 and segments[-1]["from_iteration"] == len(existing):
                         logger.warning("resume: the run is finished (%s); the settings change "
                                        "is not applied", str(last["reason"]))
@@ -500,7 +506,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
             "f0": np.asarray(info.objective), "df0dx": np.asarray(df0dx, dtype=float),
             "fval": info.constraints,
             "dfdx": np.asarray(dfdx, dtype=float).reshape(info.constraints.size, -1),
-            "kkt": np.asarray(info.kkt), "rel_change": np.asarray(info.rel_change),
+            "kkt": np.asarray(info.kkt), "stationarity": np.asarray(info.stationarity),
+            "rel_change": np.asarray(info.rel_change),
             "step": np.asarray(info.step), "max_violation": np.asarray(info.max_violation),
             "n_failed": np.asarray(n_failed), "converged": np.asarray(info.converged),
             "reason": np.asarray(info.reason),
@@ -513,8 +520,9 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
         records.append(rec)
         _write_history(out_dir, records)
         logger.info(
-            "iteration %d: f0 = %.10g, max violation = %.3e, kkt = %.3e, change = %.3e%s",
-            state.iteration, info.objective, info.max_violation, info.kkt, info.rel_change,
+            "iteration %d: f0 = %.10g, max violation = %.3e, kkt = %.3e (best multipliers "
+            "%.3e), change = %.3e%s", state.iteration, info.objective, info.max_violation,
+            info.kkt, info.stationarity, info.rel_change,
             f" ({n_failed} failed evaluations)" if n_failed else "",
         )
         if info.converged:

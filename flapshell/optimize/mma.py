@@ -100,8 +100,10 @@ class MMASettings:
     subproblem_max_newton : int
         Newton iterations allowed per barrier level. >= 1.
     kkt_tol : float
-        Stop when the KKT residual (see :func:`kkt_residual`) of a feasible iterate is at most
-        this. >= 0.
+        Stop when a KKT residual of a feasible iterate is at most this: that with the
+        multipliers of the subproblem that produced it (:func:`kkt_residual`, max-norm) or
+        that with the multipliers that make it smallest (:func:`stationarity_residual`,
+        Euclidean norm, an upper bound of its max-norm). >= 0.
     f_tol, x_tol : float
         Also stop when, at a feasible iterate, the relative change of the scaled objective is at
         most ``f_tol`` and the next step ``max_j |x^{k+1}_j - x^k_j| / (xmax_j - xmin_j)`` is at
@@ -286,8 +288,10 @@ class MMAInfo:
     """Diagnostics of one :func:`mma_update` call, all at the evaluated design ``state.x``.
 
     ``objective``/``constraints`` are unscaled; ``max_violation`` is ``max(0, max_i f_i)`` of
-    the scaled constraints; ``kkt`` is the max-norm KKT residual of the scaled problem (inf at
-    iteration 0, which has no multipliers); ``rel_change`` is ``|f0 - f0_prev| / max(|f0_prev|,
+    the scaled constraints; ``kkt`` is the max-norm KKT residual of the scaled problem with the
+    multipliers of the previous subproblem (inf at iteration 0, which has no multipliers);
+    ``stationarity`` the KKT residual of the scaled problem with the best multipliers
+    (:func:`stationarity_residual`); ``rel_change`` is ``|f0 - f0_prev| / max(|f0_prev|,
     1e-12)`` of the scaled objective (inf at iteration 0); ``step`` is the max-norm of
     ``(x^{k+1} - x^k) / (xmax - xmin)``; ``reason`` is "" or the satisfied stopping test.
     """
@@ -297,6 +301,7 @@ class MMAInfo:
     constraints: np.ndarray
     max_violation: float
     kkt: float
+    stationarity: float
     rel_change: float
     step: float
     converged: bool
@@ -678,16 +683,24 @@ def _check_gradients(n, f0, df0dx, fval, dfdx):
 
 
 def stopping_reason(settings: MMASettings, max_violation: float, kkt: float,
-                    rel_change: float, step: float) -> str:
+                    stationarity: float, rel_change: float, step: float) -> str:
     """The stopping test of :func:`mma_update`: "" or the test that the iterate satisfies.
 
-    A feasible iterate (``max_violation <= feas_tol``) stops when ``kkt <= kkt_tol``, or when
-    ``rel_change <= f_tol`` and ``step <= x_tol``.
+    A feasible iterate (``max_violation <= feas_tol``) stops when its KKT residual with the
+    subproblem's multipliers (``kkt``) or with the best multipliers (``stationarity``) is at
+    most ``kkt_tol``, or when ``rel_change <= f_tol`` and ``step <= x_tol``. Either residual
+    at most ``kkt_tol`` shows multipliers that make the iterate a KKT point to that tolerance;
+    the subproblem's lag the iterate, and in the paper-size runs they kept MMA's residual
+    above the tolerance for 5-90 iterations after the best multipliers' had met it
+    (docs/optimize.md, "KKT measure and stopping rule").
     """
     if max_violation > settings.feas_tol:
         return ""
     if kkt <= settings.kkt_tol:
         return f"kkt residual {kkt:.3e} <= kkt_tol {settings.kkt_tol:.1e}"
+    if stationarity <= settings.kkt_tol:
+        return (f"kkt residual with the best multipliers {stationarity:.3e} <= kkt_tol "
+                f"{settings.kkt_tol:.1e}")
     if rel_change <= settings.f_tol and step <= settings.x_tol:
         return (f"relative objective change {rel_change:.3e} <= f_tol {settings.f_tol:.1e}"
                 f" and step {step:.3e} <= x_tol {settings.x_tol:.1e}")
@@ -731,7 +744,8 @@ def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
     info : MMAInfo
         Diagnostics at ``state.x``; ``info.converged`` means ``state.x`` satisfies the
         stopping rule: feasible (``max_i f_i <= feas_tol``, scaled) and either ``kkt <=
-        kkt_tol`` or (``rel_change <= f_tol`` and ``step <= x_tol``).
+        kkt_tol``, ``stationarity <= kkt_tol`` or (``rel_change <= f_tol`` and ``step <=
+        x_tol``) (:func:`stopping_reason`).
 
     Raises
     ------
@@ -767,6 +781,8 @@ def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
                               state.zet, state.s, xmin, xmax, df0s, fs, dfs, a0, a, c, d)
     else:
         kkt = math.inf
+    stationarity = stationarity_residual(x, df0s, fs, dfs, xmin, xmax,
+                                         lam0=state.lam if state.has_multipliers else None)[0]
     if math.isfinite(state.f0_prev):
         rel_change = abs(f0s - state.f0_prev) / max(abs(state.f0_prev), 1e-12)
     else:
@@ -803,7 +819,7 @@ def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
                            max_newton=int(settings.subproblem_max_newton))
     xnew = np.clip(sub.x, xmin, xmax)
     step = float(np.max(np.abs(xnew - x) / span))
-    reason = stopping_reason(settings, max_violation, kkt, rel_change, step)
+    reason = stopping_reason(settings, max_violation, kkt, stationarity, rel_change, step)
     new_state = replace(
         state, iteration=state.iteration + 1, x=xnew, xold1=x.copy(), xold2=state.xold1.copy(),
         low=low, upp=upp, f0_prev=f0s, f0_scale=f0_scale,
@@ -811,12 +827,13 @@ def mma_update(state: MMAState, f0, df0dx, fval, dfdx, problem_bounds,
     )
     info = MMAInfo(
         iteration=state.iteration, objective=f0, constraints=fval.copy(),
-        max_violation=max_violation, kkt=kkt, rel_change=rel_change, step=step,
+        max_violation=max_violation, kkt=kkt, stationarity=stationarity,
+        rel_change=rel_change, step=step,
         converged=bool(reason), reason=reason, subproblem=sub,
     )
     logger.debug(
-        "MMA iter %d: f0=%.10g max viol=%.3e kkt=%.3e change=%.3e step=%.3e "
-        "(subproblem %d Newton, res %.1e)", state.iteration, f0, max_violation, kkt,
-        rel_change, step, sub.newton_iterations, sub.residual,
+        "MMA iter %d: f0=%.10g max viol=%.3e kkt=%.3e (best multipliers %.3e) change=%.3e "
+        "step=%.3e (subproblem %d Newton, res %.1e)", state.iteration, f0, max_violation, kkt,
+        stationarity, rel_change, step, sub.newton_iterations, sub.residual,
     )
     return new_state, info

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 from dataclasses import dataclass, replace
 import hashlib
 import io
@@ -94,6 +95,12 @@ ACTIVE_TOL = 5e-3
 #: a forward run 1.23x (1e-8) or 2.3x (1e-10) as long as at 1e-6 (at the uniform wing of
 #: case 1: 1.35x at 1e-8).
 GRADIENT_SOLVER_TOL = 1e-8
+#: Relative residual of the adjoint's per-step linear solves in the optimization evaluations
+#: (:func:`default_evaluate`; the adjoint's own default is 1e-10). Measured at case 2's thrust
+#: design of iteration 63, one forward run, the C_T gradient at 1e-9 is within 1.2e-10 (max-norm,
+#: relative) of that at 1e-10, 100 times below what the Newton tolerance 1e-8 leaves in it
+#: (docs/performance.md), with 12.1 GMRES iterations per step against 17.6.
+ADJOINT_TOL = 1e-9
 #: Relative agreement required between the optimizer's last evaluation and the independent
 #: verification run of the saved thickness file (same forward solver: round-off expected).
 VERIFY_TOL = 1e-6
@@ -248,14 +255,15 @@ Forward = Callable[[Config, np.ndarray, Path], dict]
 
 
 def default_evaluate():
-    """:func:`flapshell.sensitivity.evaluate`, the adjoint evaluator; an ImportError that says
-    so when it is not available (resolved before any solve, not after the baseline run)."""
+    """:func:`flapshell.sensitivity.evaluate`, the adjoint evaluator, with the adjoint tolerance
+    :data:`ADJOINT_TOL`; an ImportError that says so when it is not available (resolved before
+    any solve, not after the baseline run)."""
     try:
         from flapshell.sensitivity import evaluate
     except ImportError as exc:
         raise ImportError(f"the adjoint evaluator flapshell.sensitivity.evaluate is not "
                           f"available ({exc}); pass evaluate=...") from exc
-    return evaluate
+    return functools.partial(evaluate, tol=ADJOINT_TOL)
 
 
 def default_forward(cfg: Config, thickness: np.ndarray, out: Path) -> dict:
@@ -636,7 +644,8 @@ def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of
     """Per-iteration values in physical units, from the checkpoints and the evaluation log;
     ``gradient_solver_tol``: the Newton tolerance of the iteration's evaluation (``schedule``,
     :func:`_tolerance_schedule`); ``stationarity``: the KKT residual with the best multipliers
-    (:func:`~flapshell.optimize.mma.stationarity_residual`) beside MMA's ``kkt``."""
+    (:func:`~flapshell.optimize.mma.stationarity_residual`) beside MMA's ``kkt``, the value
+    the stopping test used (recomputed for checkpoints from before the driver recorded it)."""
     hist = read_history(ckpt)
     evals = {r["x_sha1"]: r for r in read_evaluations(ckpt / "evaluations.jsonl")
              if not r.get("failed")}
@@ -664,9 +673,12 @@ def _convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, mass_of
             vals[key] = float(hist[key][k])
         vals["n_failed"] = int(hist["n_failed"][k])
         vals["gradient_solver_tol"] = float(_tolerances_at(schedule, int(it))["newton_tol"])
-        vals["stationarity"] = stationarity_residual(
-            x, rec["df0dx"], fval, rec["dfdx"], np.full(x.size, bounds[0]),
-            np.full(x.size, bounds[1]), lam0=rec.get("state_lam"))[0]
+        if "stationarity" in rec:  # the stopping test's value (scaled problem)
+            vals["stationarity"] = float(rec["stationarity"])
+        else:  # a checkpoint from before the driver recorded it
+            vals["stationarity"] = stationarity_residual(
+                x, rec["df0dx"], fval, rec["dfdx"], np.full(x.size, bounds[0]),
+                np.full(x.size, bounds[1]), lam0=rec.get("state_lam"))[0]
         for key, v in vals.items():
             cols[key].append(v)
     return cols

@@ -133,6 +133,25 @@ def test_stationarity_residual_finds_the_analytic_multiplier_at_the_beam_optimum
     assert stationarity_residual(x, g, fv, J, np.ones(5), np.full(5, 10.0))[0] > 1e-3
 
 
+def test_stopping_rule_accepts_the_residual_with_the_best_multipliers():
+    """At the beam optimum x* of a first state (no subproblem multipliers: MMA's residual is
+    inf) the best multipliers still make x* a KKT point, so the stopping test holds there and
+    names that residual; 5 % off x* in one segment it does not hold."""
+    settings = MMASettings()
+    xs = beam_x_star()
+    f0, g, fv, J = beam(xs)
+    _, info = mma_update(mma_init(xs, *BEAM_BOUNDS, settings), f0, g, fv, J, BEAM_BOUNDS, settings)
+    assert info.kkt == np.inf and info.stationarity < 1e-12
+    assert info.converged and "best multipliers" in info.reason
+    x = xs.copy()
+    x[2] *= 1.05
+    f0, g, fv, J = beam(x)
+    _, info = mma_update(mma_init(x, *BEAM_BOUNDS, settings), f0, g, fv, J, BEAM_BOUNDS, settings)
+    assert info.stationarity > 1e-3 and not info.converged and info.reason == ""
+    assert mma_module.stopping_reason(settings, 0.0, 1.0, 0.9 * settings.kkt_tol, 1.0, 1.0)
+    assert not mma_module.stopping_reason(settings, 2 * settings.feas_tol, 0.0, 0.0, 0.0, 0.0)
+
+
 def test_stationarity_residual_of_bounds_and_inactive_constraints():
     """min sum (x_j - t_j)^2 on [0, 1] s.t. sum x <= 10 (slack 9.5): a variable pushed into its
     bound counts nothing, one pushed away from it counts r^2 d^2 / (1 + d^2); the multiplier
