@@ -11,7 +11,9 @@ Within each time step t_i the two solvers are sub-iterated (block Gauss-Seidel):
    alpha-weighted one, (1 - alpha_f) F_i + alpha_f F_{i-1});
 
 until the pressure change between sub-iterations is below ``solver.coupling_tol`` relative to
-the pressure level (the paper's 1e-6). Then the wake is shed and relaxed and the step is
+the pressure level (the paper's 1e-6), after a structural solve at ``solver.newton_tol`` (the
+first solve of a step, under the loads of the predicted shape, stops at the looser
+:data:`FIRST_SOLVE_TOL`). Then the wake is shed and relaxed and the step is
 stored: every converged state is kept (:class:`CoupledStep`), which is what the discrete
 adjoint of the whole history needs.
 """
@@ -109,6 +111,19 @@ def wing_inertial(mesh: WingMesh, u: np.ndarray, v: np.ndarray, t: float, cfg: C
 # stopped after a median of 8 iterations (2-17). The last, damped attempt runs to its limit.
 DIVERGENCE_RATIO = 1e3
 
+# Relative Newton tolerance of a step's first structural solve (or ``solver.newton_tol`` where
+# that is looser). Its loads come from the predicted shape and are replaced by the next
+# sub-iteration's, so converging it to ``newton_tol`` buys nothing: the step is accepted only
+# after a solve at ``newton_tol`` under the latest loads and an aerodynamic solve whose
+# pressure change is within ``coupling_tol``, the same equations to the same tolerances.
+# Counted over 200-step forward runs at newton_tol = coupling_tol = 1e-8 against converging
+# the first solve fully: uniform wing of case 1, 712 factorizations and 1399 Newton
+# iterations against 860 and 1511; case 2's thin-root thrust iterate 63, 1164 and 2057
+# against 1434 and 1963. C_T moved by 1e-9 and 2.3e-8, C_P by 3.8e-7 and 4.6e-6; at
+# tolerance 1e-10 the latter's C_P is 1.3259469, against 1.3259463 (this rule) and 1.3259401
+# (full first solve) at 1e-8, so C_P carries about 5e-6 of tolerance noise either way.
+FIRST_SOLVE_TOL = 1e-4
+
 
 def _pressure_change(dp: np.ndarray, dp_prev: np.ndarray) -> float:
     scale = max(float(np.linalg.norm(dp)), 1e-300)
@@ -132,8 +147,10 @@ def _predictor(steps: list, state, dt: float) -> np.ndarray:
     return state.u + dt * state.v
 
 
-def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_guess, modified: bool, factor):
-    """One generalized-alpha Newton solve of the shell with the loads fixed.
+def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_guess, modified: bool, factor,
+                     tol: float):
+    """One generalized-alpha Newton solve of the shell with the loads fixed, to relative
+    residual ``tol``.
 
     Up to three attempts, each tried only when the one before failed:
 
@@ -157,7 +174,7 @@ def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_
     later attempts only run where the one before failed. When all fail, the error carries the
     three residual histories.
     """
-    kw = dict(params=gp, frame=frame, external_force=f_ext, tol=cfg.solver.newton_tol, step_index=i)
+    kw = dict(params=gp, frame=frame, external_force=f_ext, tol=tol, step_index=i)
     max_iter = cfg.solver.max_newton_iter
     attempts = (
         ("predictor", dict(u_guess=u_guess, modified=modified, factor=factor, max_iter=max_iter,
@@ -234,7 +251,7 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
             t_aero += time.perf_counter() - t0
             if dp_prev is not None:
                 hist.append(_pressure_change(loads.delta_p, dp_prev))
-                if hist[-1] <= cfg.solver.coupling_tol or not air:
+                if (hist[-1] <= cfg.solver.coupling_tol and tight) or not air:
                     break
             if k == cfg.solver.max_coupling_iter:
                 raise CouplingConvergenceError(i, hist, cfg.solver.coupling_tol)
@@ -246,7 +263,12 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
             t0 = time.perf_counter()
             # Later sub-iterations change the loads a little: modified Newton from the previous
             # sub-iteration's factorization (refreshed whenever convergence slows down).
-            new_state, rep = _structural_step(model, state, dt, gp, frame, f_ext, cfg, i, u_k, k > 0, factor)
+            # the first solve of an aeroelastic step is loose (FIRST_SOLVE_TOL) where its loads
+            # can change (air of non-zero density) and the sub-iteration limit leaves room for
+            # a tight solve and the check after it
+            tight = not (air and cfg.flow.density > 0.0 and k == 0 and cfg.solver.max_coupling_iter >= 2)
+            tol = cfg.solver.newton_tol if tight else max(FIRST_SOLVE_TOL, cfg.solver.newton_tol)
+            new_state, rep = _structural_step(model, state, dt, gp, frame, f_ext, cfg, i, u_k, k > 0, factor, tol)
             factor = rep.factor
             t_struct += time.perf_counter() - t0
             newton_total += rep.iterations

@@ -107,3 +107,40 @@ def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
                        match=r"step 1 after 25 iterations \(tried: predictor, then retry from u_n, "
                              r"then damped retry from u_n\); residual norms: \[1.000e\+00, 2.000e\+00, 1"):
         simulate_coupled(cfg)
+
+
+def test_loose_first_solve_converges_to_the_same_steps(monkeypatch):
+    """A step's first structural solve runs to FIRST_SOLVE_TOL, the solve that precedes the
+    accepted state to newton_tol; the steps equal those of fully converged first solves
+    (FIRST_SOLVE_TOL = 0) to the tolerance, with fewer Newton factorizations."""
+    from flapshell import coupling
+    from flapshell.structure import solvers
+
+    cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
+    orig = solvers.gen_alpha_step
+    calls = []
+
+    def record(model, state, dt, **kw):
+        new, rep = orig(model, state, dt, **kw)
+        calls.append((kw["step_index"], kw["tol"], rep.n_factorizations))
+        return new, rep
+
+    monkeypatch.setattr(solvers, "gen_alpha_step", record)
+    first_tol = coupling.FIRST_SOLVE_TOL
+    loose = simulate_coupled(cfg)
+    loose_calls, calls[:] = list(calls), []
+    monkeypatch.setattr(coupling, "FIRST_SOLVE_TOL", 0.0)
+    full = simulate_coupled(cfg)
+    by_step = {}
+    for i, tol, _ in loose_calls:
+        by_step.setdefault(i, []).append(tol)
+    assert len(by_step) == cfg.time.n_steps
+    for tols in by_step.values():
+        assert tols[0] == first_tol and tols[-1] == 1e-10 and len(tols) >= 2
+    assert all(tol == 1e-10 for _, tol, _ in calls)
+    scale = np.max(np.abs([s.u for s in full.steps]))
+    for a, b in zip(full.steps, loose.steps):
+        assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale
+    ha, hb = coupled_histories(full), coupled_histories(loose)
+    assert np.max(np.abs(ha["CT"] - hb["CT"])) <= 1e-7 * np.max(np.abs(ha["CT"]))
+    assert sum(n for *_, n in loose_calls) < sum(n for *_, n in calls)
