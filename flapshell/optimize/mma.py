@@ -691,7 +691,7 @@ def stopping_reason(settings: MMASettings, max_violation: float, kkt: float,
     most ``kkt_tol``, or when ``rel_change <= f_tol`` and ``step <= x_tol``. Either residual
     at most ``kkt_tol`` shows multipliers that make the iterate a KKT point to that tolerance;
     the subproblem's lag the iterate, and in the paper-size runs they kept MMA's residual
-    above the tolerance for 5-90 iterations after the best multipliers' had met it
+    above the tolerance for 1-55 iterations after the best multipliers' had met it
     (docs/optimize.md, "KKT measure and stopping rule").
     """
     if max_violation > settings.feas_tol:

@@ -98,8 +98,9 @@ GRADIENT_SOLVER_TOL = 1e-8
 #: Relative residual of the adjoint's per-step linear solves in the optimization evaluations
 #: (:func:`default_evaluate`; the adjoint's own default is 1e-10). Measured at case 2's thrust
 #: design of iteration 63, one forward run, the C_T gradient at 1e-9 is within 1.2e-10 (max-norm,
-#: relative) of that at 1e-10, 100 times below what the Newton tolerance 1e-8 leaves in it
-#: (docs/performance.md), with 12.1 GMRES iterations per step against 17.6.
+#: relative) of that at 1e-10, below the Newton tolerance 1e-8 of the states it is taken at
+#: (C_T there moves by 6e-8 between Newton tolerances 1e-8 and 1e-10), with 12.1 GMRES
+#: iterations per step against 17.6.
 ADJOINT_TOL = 1e-9
 #: Relative agreement required between the optimizer's last evaluation and the independent
 #: verification run of the saved thickness file (same forward solver: round-off expected).
