@@ -233,6 +233,10 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     steps = [CoupledStep(0.0, state.u, state.v, state.a, gamma_prev, wake, np.zeros((mesh.n_nodes, 3)),
                          np.zeros((nc, ns)), np.zeros(3), 0.0, 0, 0)]
     t_aero = t_struct = 0.0
+    # a step's first solve is loose (FIRST_SOLVE_TOL) where its loads can change (air of
+    # non-zero density) and the sub-iteration limit leaves room for a tight solve and the
+    # check after it
+    loose_first = air and cfg.flow.density > 0.0 and cfg.solver.max_coupling_iter >= 2
     t_start = time.perf_counter()
     iterator = range(1, n_steps + 1) if progress is None else progress
     for i in iterator:
@@ -263,10 +267,7 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
             t0 = time.perf_counter()
             # Later sub-iterations change the loads a little: modified Newton from the previous
             # sub-iteration's factorization (refreshed whenever convergence slows down).
-            # the first solve of an aeroelastic step is loose (FIRST_SOLVE_TOL) where its loads
-            # can change (air of non-zero density) and the sub-iteration limit leaves room for
-            # a tight solve and the check after it
-            tight = not (air and cfg.flow.density > 0.0 and k == 0 and cfg.solver.max_coupling_iter >= 2)
+            tight = not (loose_first and k == 0)
             tol = cfg.solver.newton_tol if tight else max(FIRST_SOLVE_TOL, cfg.solver.newton_tol)
             new_state, rep = _structural_step(model, state, dt, gp, frame, f_ext, cfg, i, u_k, k > 0, factor, tol)
             factor = rep.factor
