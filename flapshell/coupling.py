@@ -89,6 +89,34 @@ class CoupledResult:
     def t(self) -> np.ndarray:
         return np.array([s.t for s in self.steps])
 
+    def warm_start(self) -> WarmStart:
+        """This run's trajectory as the :class:`WarmStart` of a run at a nearby design."""
+        return WarmStart(np.array([s.u for s in self.steps]), np.array([s.v for s in self.steps[:2]]))
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """The trajectory of a converged run of the same configuration at another (nearby) design:
+    the reference of :func:`_predictor`.
+
+    u : (n_steps + 1, n_nodes, 6) displacements of steps 0..n_steps. v_start : (2, n_nodes, 6)
+    velocities of steps 0 and 1 (the velocity predictor of steps 1 and 2 reads them).
+    """
+
+    u: np.ndarray
+    v_start: np.ndarray
+
+    def check(self, n_steps: int, n_nodes: int) -> None:
+        """Raise ValueError naming ``warm_start`` unless the arrays fit a run of ``n_steps``
+        steps on ``n_nodes`` nodes and are finite."""
+        want = ((n_steps + 1, n_nodes, 6), (2, n_nodes, 6))
+        got = (np.shape(self.u), np.shape(self.v_start))
+        if got != want:
+            raise ValueError(f"warm_start has shapes u {got[0]}, v_start {got[1]}; this run "
+                             f"needs u {want[0]}, v_start {want[1]} (same mesh and time steps)")
+        if not (np.all(np.isfinite(self.u)) and np.all(np.isfinite(self.v_start))):
+            raise ValueError("warm_start holds non-finite values")
+
 
 def wing_inertial(mesh: WingMesh, u: np.ndarray, v: np.ndarray, t: float, cfg: Config):
     """Panel nodes and their velocities (nc+1, ns+1, 3) in the inertial frame.
@@ -130,10 +158,24 @@ def _pressure_change(dp: np.ndarray, dp_prev: np.ndarray) -> float:
     return float(np.linalg.norm(dp - dp_prev)) / scale
 
 
-def _predictor(steps: list, state, dt: float) -> np.ndarray:
+def _extrapolate(u1, u2, u3, v1, dt: float, i: int) -> np.ndarray:
+    """u_i from u_{i-1}, u_{i-2}, u_{i-3} and v_{i-1} (:func:`_predictor`'s formula; linear)."""
+    if i >= 3:
+        return 3.0 * u1 - 3.0 * u2 + u3
+    return u1 + dt * v1
+
+
+def _predictor(steps: list, state, dt: float, warm_start: WarmStart | None = None) -> np.ndarray:
     """First guess of u_i (n_nodes, 6): the first aerodynamic solve's geometry and Newton's start.
 
-    Quadratic extrapolation of the last three converged steps, 3 u_{i-1} - 3 u_{i-2} + u_{i-3}
+    With a ``warm_start`` (the trajectory U of a run at a nearby design), the guess is U_i plus
+    the extrapolation below of the difference u - U: exact when the designs coincide, and the
+    extrapolation's own error (the same at both designs to first order) cancels. Between
+    successive MMA iterates of the paper-size runs it takes 35-70 % fewer Newton
+    factorizations than the extrapolation alone (:mod:`flapshell.optimize.problems`,
+    ``benchmarks/bench_warm_start.py``).
+
+    Without one: quadratic extrapolation of the last three converged steps, 3 u_{i-1} - 3 u_{i-2} + u_{i-3}
     (error O(dt^3)), once they exist; the velocity predictor u_{i-1} + dt v_{i-1} before. All
     predictors converge to the same step (the tolerance is on the residual). Against the
     velocity predictor, over the 200 steps at tolerance 1e-8: thin-root optimization iterates
@@ -142,9 +184,14 @@ def _predictor(steps: list, state, dt: float) -> np.ndarray:
     first attempts; the uniform wing took 3 % more. The Newmark predictor
     u + dt v + dt^2 a / 2 was worse at the thin design (31 failed attempts against 12).
     """
-    if len(steps) >= 3:
-        return 3.0 * state.u - 3.0 * steps[-2].u + steps[-3].u
-    return state.u + dt * state.v
+    i = len(steps)
+    u2, u3 = (steps[-2].u, steps[-3].u) if i >= 3 else (None, None)
+    if warm_start is None:
+        return _extrapolate(state.u, u2, u3, state.v, dt, i)
+    U, V = warm_start.u, warm_start.v_start
+    d2, d3 = (u2 - U[i - 2], u3 - U[i - 3]) if i >= 3 else (None, None)
+    dv = state.v - V[i - 1] if i < 3 else None
+    return U[i] + _extrapolate(state.u - U[i - 1], d2, d3, dv, dt, i)
 
 
 def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_guess, modified: bool, factor,
@@ -199,7 +246,7 @@ def _structural_step(model, state, dt, gp, frame, f_ext, cfg: Config, i: int, u_
 
 
 def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progress=None,
-                     air: bool = True) -> CoupledResult:
+                     air: bool = True, warm_start: WarmStart | None = None) -> CoupledResult:
     """Time-march the aeroelastic flapping wing of ``cfg`` (paper section 2, Fig. 2).
 
     Parameters
@@ -209,9 +256,17 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     case : clamped-boundary case, default ``cfg.case``.
     progress : optional iterable over the step numbers (e.g. a tqdm range), consumed.
     air : False switches the aerodynamic loads off (in-vacuo run through the same driver).
+    warm_start : optional :class:`WarmStart` (``CoupledResult.warm_start()`` of a run of the
+        same configuration at a nearby design): the first guesses of Newton and of the first
+        aerodynamic solve of each step follow it (:func:`_predictor`). Only the starting points
+        change: every step is converged to the same tolerances, so the result equals a cold
+        run's to those tolerances (and the adjoint, which differentiates the converged
+        equations, is unaffected).
 
     Raises
     ------
+    ValueError
+        ``warm_start`` of another mesh or number of steps (before any work).
     CouplingConvergenceError, NewtonConvergenceError
         naming the step and the residual history.
     """
@@ -225,6 +280,8 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     prm: AeroParams = aero_params(cfg)
     dt, n_steps = cfg.dt, cfg.time.n_steps
     nc, ns = cfg.wing.n_chord, cfg.wing.n_span
+    if warm_start is not None:
+        warm_start.check(n_steps, mesh.n_nodes)
 
     state = solvers.initial_state(model, frame=frame)
     wake = Wake.empty(ns)
@@ -241,7 +298,7 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     iterator = range(1, n_steps + 1) if progress is None else progress
     for i in iterator:
         t = i * dt
-        u_k = _predictor(steps, state, dt)
+        u_k = _predictor(steps, state, dt, warm_start)
         dp_prev = None
         factor = None
         hist: list[float] = []

@@ -144,3 +144,50 @@ def test_loose_first_solve_converges_to_the_same_steps(monkeypatch):
     ha, hb = coupled_histories(full), coupled_histories(loose)
     assert np.max(np.abs(ha["CT"] - hb["CT"])) <= 1e-7 * np.max(np.abs(ha["CT"]))
     assert sum(n for *_, n in loose_calls) < sum(n for *_, n in calls)
+
+
+def test_warm_start_from_a_nearby_design_converges_to_the_same_steps(monkeypatch):
+    """A run started from the trajectory of another design (WarmStart) converges to the same
+    steps as a cold run, to the tolerance, with fewer Newton factorizations; from its own
+    design's trajectory it needs fewer still."""
+    from flapshell.mesh import wing_mesh
+    from flapshell.structure import solvers
+
+    cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
+    n_el = wing_mesh(cfg.wing).n_elements
+    rng = np.random.default_rng(3)
+    h_a = np.full(n_el, cfg.material.thickness)
+    h_b = h_a * (1.0 + 0.05 * rng.uniform(-1.0, 1.0, n_el))  # a move of MMA's size
+    orig = solvers.gen_alpha_step
+    n_fac = [0]
+
+    def count(model, state, dt, **kw):
+        new, rep = orig(model, state, dt, **kw)
+        n_fac[0] += rep.n_factorizations
+        return new, rep
+
+    monkeypatch.setattr(solvers, "gen_alpha_step", count)
+
+    def run(h, warm=None):
+        n_fac[0] = 0
+        res = simulate_coupled(cfg, thickness=h, warm_start=warm)
+        return res, n_fac[0]
+
+    a, _ = run(h_a)
+    cold, fac_cold = run(h_b)
+    warm, fac_warm = run(h_b, a.warm_start())
+    _, fac_self = run(h_b, cold.warm_start())
+    scale = np.max(np.abs([s.u for s in cold.steps]))
+    for s_c, s_w in zip(cold.steps, warm.steps):
+        assert np.max(np.abs(s_c.u - s_w.u)) <= 1e-7 * scale
+    hc, hw = coupled_histories(cold), coupled_histories(warm)
+    for key in ("CT", "CP"):
+        assert np.max(np.abs(hc[key] - hw[key])) <= 1e-7 * np.max(np.abs(hc[key])), key
+    assert fac_self < fac_warm < fac_cold
+
+
+def test_warm_start_of_another_run_size_is_refused():
+    cfg = coarse_config(20, n_cycles=1)
+    short = simulate_coupled(coarse_config(10, n_cycles=1))
+    with pytest.raises(ValueError, match=r"warm_start has shapes u \(11, "):
+        simulate_coupled(cfg, warm_start=short.warm_start())

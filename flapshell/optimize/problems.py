@@ -103,8 +103,13 @@ GRADIENT_SOLVER_TOL = 1e-8
 #: iterations per step against 17.6.
 ADJOINT_TOL = 1e-9
 #: Relative agreement required between the optimizer's last evaluation and the independent
-#: verification run of the saved thickness file (same forward solver: round-off expected).
-VERIFY_TOL = 1e-6
+#: verification run of the saved thickness file. The verification run starts cold, the
+#: evaluation from the previous iterate's trajectory (:class:`MMAEvaluate`, warm start), so
+#: they agree to the solver tolerances, not to round-off: at Newton tolerance 1e-8, C_T to
+#: about 1e-7 and C_P, which differentiates the strain energy in time, to about 5e-6 (case 2's
+#: thrust iterate 63: 1.3259469 at 1e-10 against 1.3259463, 1.3259444 and 1.3259401 at 1e-8 by
+#: three ways of converging the steps). A wrong design, unit or scaling is off by far more.
+VERIFY_TOL = 1e-5
 
 
 def constraint_activity(scaled_value: float, multiplier: float, kkt_tol: float) -> tuple[bool, bool]:
@@ -363,14 +368,18 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
 
     ``move = 0.2`` (at most 0.33-0.37 mm per iteration, which keeps the nonlinear solves of the
     next design close to converged ones), ``kkt_tol = 1e-5``, ``f_tol = 1e-5`` with ``x_tol =
-    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; Svanberg's ``asymin = 0.01`` (1e-3 from the start
-    gave case 1's thrust run the same iterates through iteration 23; it is the remedy for a
-    limit cycle at a resume, docs/optimize.md). The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
+    1e-3`` (0.002 mm), ``feas_tol = 1e-4``; ``asymin = 1e-3`` (since 2026-12-17; Svanberg's
+    0.01 before): the asymptotes may come within 0.1 % of a variable's span of it, so that MMA's
+    approximation of an oscillating variable can become as curved as it needs. At 0.01 (0.0185
+    mm) four thin root elements of case 3's thrust run cycled with period 2 for 28 iterations
+    until a resume lowered it to 1e-3; the floor binds only for variables whose asymptotes keep
+    contracting, and 1e-3 gave case 1's thrust run the same iterates through iteration 23
+    (docs/optimize.md). The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
     unless :func:`optimize_case` gets ``solver_tol``. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.
     """
     mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
-                         "feas_tol": 1e-4, **mma_overrides})
+                         "feas_tol": 1e-4, "asymin": 1e-3, **mma_overrides})
     return RunSettings(mma=mma, max_iter=max_iter)
 
 
@@ -483,6 +492,22 @@ class MMAEvaluate:
         ``evaluations.jsonl`` to append one record per evaluation to (failed ones included).
     progress : callable, optional
         Called with one line of text per evaluation.
+    warm_start_dir : path-like, optional
+        Folder for the warm-start trajectories (below); without one they are kept in memory
+        only.
+
+    Warm start: an evaluator that accepts a ``warm_start`` keyword (the default one does) is
+    given the trajectory of the last successful evaluation, which is the design of the last
+    completed MMA iteration, as the forward run's starting points
+    (:func:`flapshell.coupling.simulate_coupled`). Successive iterates are close, so Newton
+    starts near its root: between committed iterates of the paper-size runs the forward run
+    took 35-70 % fewer factorizations (``benchmarks/bench_warm_start.py``). The values and
+    gradients are those of a cold run to the solver tolerances (C_T to about 1e-7, C_P, which
+    differentiates the strain energy in time, to about 5e-6 at 1e-8); the verification run of
+    the optimum is cold. With ``warm_start_dir``, each trajectory is written there as
+    ``<sha1 of the design>.npz`` (the last two kept), and :meth:`restore_warm_start` reloads
+    the one of a checkpoint's last iteration, so that a resumed run equals an uninterrupted
+    one bit for bit.
 
     Returns of ``__call__``: ``f0`` float, ``df0dx`` (n,), ``fval`` (m,), ``dfdx`` (m, n),
     the scaled functions of the module docstring at ``x`` (mm), ``n = n_el``.
@@ -496,16 +521,73 @@ class MMAEvaluate:
 
     def __init__(self, cfg: Config, problem: str | Problem, baseline: Baseline, evaluate=None,
                  log_path: str | Path | None = None,
-                 progress: Callable[[str], None] | None = None) -> None:
+                 progress: Callable[[str], None] | None = None,
+                 warm_start_dir: str | Path | None = None) -> None:
         self.cfg = cfg
         self.problem = get_problem(problem)
         self.baseline = baseline
         self._evaluate = evaluate
         self.log_path = None if log_path is None else Path(log_path)
         self.progress = progress
+        self.warm_start_dir = None if warm_start_dir is None else Path(warm_start_dir)
+        self.warm_start = None  # flapshell.coupling.WarmStart of the last successful evaluation
+        self._warm_key: str | None = None
+        self._pending_key: str | None = None
+        self._accepts: bool | None = None
         self.dmass_dt = element_mass_gradient(cfg)  # (n,) kg/m
         self.n = self.dmass_dt.size
         self.n_calls = 0
+
+    def _keep_warm_start(self, x: np.ndarray, warm) -> None:
+        """Hold ``warm`` for the next evaluation; write it to ``warm_start_dir`` (keeping the
+        previous one, which a resume needs if the interruption came before the iteration of
+        ``x`` was written)."""
+        self.warm_start = warm
+        key, prev = _x_key(x), self._warm_key
+        self._warm_key = key
+        if self.warm_start_dir is None:
+            return
+        from .driver import _atomic_savez
+
+        self.warm_start_dir.mkdir(parents=True, exist_ok=True)
+        _atomic_savez(self.warm_start_dir / f"{key}.npz", {"u": warm.u, "v_start": warm.v_start})
+        for old in self.warm_start_dir.glob("*.npz"):
+            if old.stem not in (key, prev):
+                old.unlink(missing_ok=True)
+
+    def restore_warm_start(self, x_mm) -> None:
+        """Resume: the next evaluation starts from the stored trajectory of the design ``x_mm``
+        (a checkpoint's last completed iteration), read from ``warm_start_dir`` when that
+        evaluation comes (a finished run reads nothing). Where it is not there, the evaluation
+        starts cold, with a warning: its iterates then equal the uninterrupted ones within the
+        solver tolerances, not bit for bit."""
+        self.warm_start, self._warm_key = None, None
+        self._pending_key = _x_key(np.asarray(x_mm, dtype=float))
+
+    def _load_pending_warm_start(self) -> None:
+        from flapshell.coupling import WarmStart
+
+        key, self._pending_key = self._pending_key, None
+        path = None if self.warm_start_dir is None else self.warm_start_dir / f"{key}.npz"
+        if path is None or not path.is_file():
+            logger.warning("resume: no warm-start trajectory of the last iteration's design in "
+                           "%s; this evaluation starts cold (equal within the solver "
+                           "tolerances, not bit for bit)", self.warm_start_dir)
+            return
+        with np.load(path) as data:
+            self.warm_start = WarmStart(data["u"].copy(), data["v_start"].copy())
+        self._warm_key = key
+
+    def _accepts_warm_start(self, evaluate) -> bool:
+        if self._accepts is None:
+            import inspect
+
+            try:
+                params = inspect.signature(evaluate).parameters.values()
+            except (TypeError, ValueError):
+                params = ()
+            self._accepts = any(q.name == "warm_start" or q.kind is q.VAR_KEYWORD for q in params)
+        return self._accepts
 
     def thickness_m(self, x_mm: np.ndarray) -> np.ndarray:
         """Element thicknesses (n,) m of the design (n,) mm."""
@@ -534,8 +616,11 @@ class MMAEvaluate:
         evaluate = default_evaluate() if self._evaluate is None else self._evaluate
         p, b = self.problem, self.baseline
         t = self.thickness_m(x)
+        if self._accepts_warm_start(evaluate) and self._pending_key is not None:
+            self._load_pending_warm_start()
+        extra = {"warm_start": self.warm_start} if self._accepts_warm_start(evaluate) else {}
         try:
-            ev = evaluate(self.cfg, t, case=self.cfg.case, functions=p.functions)
+            ev = evaluate(self.cfg, t, case=self.cfg.case, functions=p.functions, **extra)
         except SOLVE_FAILURES as exc:
             raise self._fail(x, f"{type(exc).__name__}: {exc}") from exc
         ct, cp = float(ev.values["CT"]), float(ev.values["CP"])
@@ -574,6 +659,8 @@ class MMAEvaluate:
                "adjoint_time_s": float(getattr(ev, "adjoint_time", math.nan))}
         if self.log_path is not None:
             _append_line(self.log_path, rec)
+        if extra and getattr(ev, "warm_start", None) is not None:
+            self._keep_warm_start(x, ev.warm_start)
         if self.progress is not None:
             self.progress(f"  evaluation {self.n_calls}: CT_ave = {ct:.6g} ({ct / b.CT - 1:+.2%}), "
                           f"CP_ave = {cp:.6g} ({cp / b.CP - 1:+.2%}), mass = {mass * 1e3:.5g} g")
@@ -854,7 +941,10 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     # MMA.
     t0 = time.perf_counter()
     fun = MMAEvaluate(_with_tolerances(cfg, tols), p, baseline, evaluate=evaluate,
-                      log_path=ckpt / "evaluations.jsonl", progress=progress)
+                      log_path=ckpt / "evaluations.jsonl", progress=progress,
+                      warm_start_dir=ckpt / "warm_start")
+    if n_done:
+        fun.restore_warm_start(load_iteration(ckpt, n_done - 1)["x"])
     result = run_mma(fun, np.full(mesh.n_elements, x0_mm), xmin, xmax, settings, ckpt,
                      resume=resume, change_settings=bool(mma_overrides))
     settings = stored_settings(ckpt, settings.max_iter)  # a finished run keeps its own

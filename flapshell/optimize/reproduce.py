@@ -44,7 +44,7 @@ __all__ = ["QUICK_MAX_ITER", "FULL_MAX_ITER", "quick_config", "reproduce", "tabl
 
 #: MMA iterations of ``reproduce(quick=True)`` and of the paper-size runs, unless given.
 QUICK_MAX_ITER = 3
-FULL_MAX_ITER = 50
+FULL_MAX_ITER = 150
 
 CITATION = ('B. Stanford and P. Beran, "Optimal thickness distributions of aeroelastic flapping '
             'shells" (2013), section 6, Tables 2 and 3')

@@ -252,6 +252,8 @@ class Evaluation:
         element thickness (per m) for the requested functions. summary : the forward run's
         summary (as :func:`flapshell.runs.run_flexible`). forward_time, adjoint_time : s.
     report : the adjoint sweep's :class:`SweepReport`. run : the forward CoupledResult.
+    warm_start : the forward run's :class:`~flapshell.coupling.WarmStart` (its trajectory, the
+        starting points of a run at a nearby design).
     """
 
     values: dict
@@ -261,10 +263,11 @@ class Evaluation:
     adjoint_time: float
     report: SweepReport
     run: object = None
+    warm_start: object = None
 
 
 def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=("CT", "CP", "eta", "mass"),
-             progress=None, tol: float = 1e-10, keep_run: bool = False) -> Evaluation:
+             progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None) -> Evaluation:
     """Forward run of ``thickness`` and the adjoint gradients of ``functions``.
 
     Parameters
@@ -275,6 +278,11 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     functions : any of ``FUNCTIONS``; "eta" needs the CT and CP sweeps, "mass" none.
     progress : optional callable(stage: str, i: int) for progress reports.
     tol : relative tolerance of the per-step linear solves of the adjoint.
+    keep_run : keep the forward CoupledResult in ``Evaluation.run``.
+    warm_start : optional :class:`~flapshell.coupling.WarmStart` of a nearby design (e.g. the
+        previous optimization iterate's ``Evaluation.warm_start``): the forward run's starting
+        points (:func:`~flapshell.coupling.simulate_coupled`); the values and gradients are
+        those of a cold run to the solver tolerances.
 
     Raises
     ------
@@ -297,7 +305,7 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     if h.shape != (mesh.n_elements,) or not np.all(np.isfinite(h)) or np.any(h <= 0):
         raise ConfigError(f"thickness must be {mesh.n_elements} positive finite values (m), got shape {h.shape}")
     t0 = time.perf_counter()
-    run = simulate_coupled(cfg, thickness=h)
+    run = simulate_coupled(cfg, thickness=h, warm_start=warm_start)
     t_fwd = time.perf_counter() - t0
     hist = coupled_histories(run)
     summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
@@ -318,4 +326,5 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     if "mass" in functions:
         grads["mass"] = g_mass
     grads = {k: grads[k] for k in functions}
-    return Evaluation(values, grads, summary, t_fwd, report.wall_time, report, run if keep_run else None)
+    return Evaluation(values, grads, summary, t_fwd, report.wall_time, report, run if keep_run else None,
+                      run.warm_start())

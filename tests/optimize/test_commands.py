@@ -83,11 +83,11 @@ def test_optimize_mma_settings_at_a_resume(tmp_path, coarse, capsys):
     base = ["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse, "--out",
             str(tmp_path / "run"), "--quiet"]
     assert run(base + ["--max-iter", "2"], fp) == 0
-    assert run(base + ["--max-iter", "3", "--resume", "--mma", "asymin=1e-3", "--mma",
+    assert run(base + ["--max-iter", "3", "--resume", "--mma", "asymin=5e-3", "--mma",
                        "asyincr=1.1"], fp) == 0
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["settings_changes"] == [{"from_iteration": 2, "changed": {
-        "mma.asyincr": [1.2, 1.1], "mma.asymin": [0.01, 1e-3]}}]
+        "mma.asyincr": [1.2, 1.1], "mma.asymin": [1e-3, 5e-3]}}]
     assert fp.calls == 3
     _assert_usage_errors(fp, "--mma", (
         ("asymin=0", "--mma asymin: asymin = 0.0 is outside its allowed range"),

@@ -305,11 +305,11 @@ def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
     fp2 = FakePhysics()
     res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True,
                         evaluate=fp2.evaluate, forward=fp2.forward,
-                        mma_overrides={"asymin": 1e-3})
+                        mma_overrides={"asymin": 0.01})
     assert fp2.calls == 2
-    change = {"from_iteration": 3, "changed": {"mma.asymin": [0.01, 1e-3]}}
+    change = {"from_iteration": 3, "changed": {"mma.asymin": [1e-3, 0.01]}}
     assert res.summary["settings_changes"] == [change]
-    assert res.summary["settings"]["mma"]["asymin"] == 1e-3
+    assert res.summary["settings"]["mma"]["asymin"] == 0.01
     assert res.summary["settings"]["mma"]["kkt_tol"] == 0.0  # the stored run's, not the paper's
     fp3 = FakePhysics()
     res3 = optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True,
@@ -317,21 +317,21 @@ def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
     assert fp3.calls == 1 and res3.summary["settings_changes"] == [change]
     res4 = optimize_case(CFG, 1, "max-thrust", run, max_iter=7, resume=True,
                          evaluate=fp3.evaluate, forward=fp3.forward,
-                         mma_overrides={"asymin": 0.01})
+                         mma_overrides={"asymin": 1e-3})
     assert res4.summary["settings_changes"] == [
-        change, {"from_iteration": 6, "changed": {"mma.asymin": [1e-3, 0.01]}}]
+        change, {"from_iteration": 6, "changed": {"mma.asymin": [0.01, 1e-3]}}]
     finished = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40,
                              evaluate=fp3.evaluate, forward=fp3.forward)
     assert finished.summary["converged"]
     again = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40, resume=True,
                           evaluate=fp3.evaluate, forward=fp3.forward,
-                          mma_overrides={"asymin": 1e-3})  # finished: nothing runs or changes
+                          mma_overrides={"asymin": 0.01})  # finished: nothing runs or changes
     assert again.summary["settings_changes"] == []
     assert again.summary["settings"] == finished.summary["settings"]
     with pytest.raises(ValueError, match="asymin differ .* change_settings=True"):
         optimize_case(CFG, 1, "max-thrust", run, max_iter=8, resume=True,
                       evaluate=fp3.evaluate, forward=fp3.forward,
-                      settings=paper_run_settings(kkt_tol=0.0, f_tol=0.0, asymin=1e-3))
+                      settings=paper_run_settings(kkt_tol=0.0, f_tol=0.0, asymin=0.01))
 
 
 @pytest.mark.parametrize("overrides, needle", [

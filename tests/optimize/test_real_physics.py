@@ -21,6 +21,7 @@ The full ``reproduce --quick`` (eight optimizations, about 6 minutes) is the slo
 """
 
 import csv
+from dataclasses import replace
 import json
 
 import numpy as np
@@ -89,6 +90,59 @@ def test_optimize_max_thrust_real_physics(tmp_path, coarse_toml, capsys):
 
     fd = (f0(x0 + eps * d) - f0(x0 - eps * d)) / (2 * eps)
     assert df0dx @ d == pytest.approx(fd, rel=1e-3)
+
+
+class _Interrupted(BaseException):
+    """Stands in for a killed job."""
+
+
+def test_resume_with_warm_starts_is_bit_for_bit(tmp_path, coarse_toml, caplog):
+    """The evaluations start from the previous iterate's trajectory (MMAEvaluate, warm start).
+    A run interrupted during its second evaluation (the first warm one) and resumed gives the
+    uninterrupted run's iterates bit for bit (the trajectory of the last completed iteration
+    is read back from checkpoint/warm_start); without that file the resume warns and starts
+    cold, equal to the tolerance."""
+    import shutil
+
+    from flapshell.optimize.driver import load_iteration
+    from flapshell.optimize.problems import default_evaluate, optimize_case, run_baseline
+
+    cfg = Config.from_toml(coarse_toml)
+
+    def forward(c, thickness, out):  # the default one without its figures
+        return run_flexible(c, thickness=thickness).summary
+
+    base = run_baseline(replace(cfg, case=1), tmp_path / "baseline", forward=forward)
+    kw = dict(max_iter=2, baseline=base, forward=forward)
+    ref = optimize_case(cfg, 1, "max-thrust", tmp_path / "ref", **kw)
+    assert ref.summary["iterations"] == 2 and ref.summary["verification"]["agrees"]
+    assert len(list((tmp_path / "ref" / "checkpoint" / "warm_start").glob("*.npz"))) == 2
+    inner, calls = default_evaluate(), [0]
+
+    def interrupted(*args, **kwargs):
+        calls[0] += 1
+        assert (kwargs["warm_start"] is None) == (calls[0] == 1)
+        if calls[0] == 2:
+            raise _Interrupted
+        return inner(*args, **kwargs)
+
+    run = tmp_path / "run"
+    with pytest.raises(_Interrupted):
+        optimize_case(cfg, 1, "max-thrust", run, evaluate=interrupted, **kw)
+    shutil.copytree(run, tmp_path / "cold")
+    optimize_case(cfg, 1, "max-thrust", run, resume=True, **kw)
+    for k in range(2):
+        a = load_iteration(tmp_path / "ref" / "checkpoint", k)
+        b = load_iteration(run / "checkpoint", k)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"iteration {k}: {key}")
+    shutil.rmtree(tmp_path / "cold" / "checkpoint" / "warm_start")
+    with caplog.at_level("WARNING", logger="flapshell.optimize.problems"):
+        optimize_case(cfg, 1, "max-thrust", tmp_path / "cold", resume=True, **kw)
+    assert "no warm-start trajectory" in caplog.text
+    a = load_iteration(tmp_path / "ref" / "checkpoint", 1)
+    b = load_iteration(tmp_path / "cold" / "checkpoint", 1)
+    assert float(b["f0"]) == pytest.approx(float(a["f0"]), rel=1e-6)
 
 
 @pytest.mark.slow
