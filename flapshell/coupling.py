@@ -171,9 +171,9 @@ def _predictor(steps: list, state, dt: float, warm_start: WarmStart | None = Non
     With a ``warm_start`` (the trajectory U of a run at a nearby design), the guess is U_i plus
     the extrapolation below of the difference u - U: exact when the designs coincide, and the
     extrapolation's own error (the same at both designs to first order) cancels. Between
-    successive MMA iterates of the paper-size runs it takes 35-70 % fewer Newton
-    factorizations than the extrapolation alone (:mod:`flapshell.optimize.problems`,
-    ``benchmarks/bench_warm_start.py``).
+    successive iterates of the committed paper-size MMA runs it took 19-69 % fewer Newton
+    factorizations over 200 steps than the extrapolation alone, and no failed attempts against
+    0-3 (``benchmarks/bench_warm_start.py``).
 
     Without one: quadratic extrapolation of the last three converged steps, 3 u_{i-1} - 3 u_{i-2} + u_{i-3}
     (error O(dt^3)), once they exist; the velocity predictor u_{i-1} + dt v_{i-1} before. All

@@ -51,6 +51,7 @@ import dataclasses
 import functools
 from dataclasses import dataclass, replace
 import hashlib
+import inspect
 import io
 import json
 import logging
@@ -64,7 +65,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flapshell.config import CASES, Config
-from .driver import _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma, settings_changes, stored_settings, describe_change
+from .driver import _atomic_savez, _atomic_write_bytes as _atomic_write, _iteration_files, EvaluationFailed, MMAResult, RunSettings, load_iteration, read_history, run_mma, settings_changes, stored_settings, describe_change
 from .mma import MMASettings, stationarity_residual
 
 logger = logging.getLogger(__name__)
@@ -501,7 +502,7 @@ class MMAEvaluate:
     completed MMA iteration, as the forward run's starting points
     (:func:`flapshell.coupling.simulate_coupled`). Successive iterates are close, so Newton
     starts near its root: between committed iterates of the paper-size runs the forward run
-    took 35-70 % fewer factorizations (``benchmarks/bench_warm_start.py``). The values and
+    took 19-69 % fewer factorizations and 15-46 % less time (``benchmarks/bench_warm_start.py``). The values and
     gradients are those of a cold run to the solver tolerances (C_T to about 1e-7, C_P, which
     differentiates the strain energy in time, to about 5e-6 at 1e-8); the verification run of
     the optimum is cold. With ``warm_start_dir``, each trajectory is written there as
@@ -547,8 +548,6 @@ class MMAEvaluate:
         self._warm_key = key
         if self.warm_start_dir is None:
             return
-        from .driver import _atomic_savez
-
         self.warm_start_dir.mkdir(parents=True, exist_ok=True)
         _atomic_savez(self.warm_start_dir / f"{key}.npz", {"u": warm.u, "v_start": warm.v_start})
         for old in self.warm_start_dir.glob("*.npz"):
@@ -580,8 +579,6 @@ class MMAEvaluate:
 
     def _accepts_warm_start(self, evaluate) -> bool:
         if self._accepts is None:
-            import inspect
-
             try:
                 params = inspect.signature(evaluate).parameters.values()
             except (TypeError, ValueError):
@@ -616,9 +613,10 @@ class MMAEvaluate:
         evaluate = default_evaluate() if self._evaluate is None else self._evaluate
         p, b = self.problem, self.baseline
         t = self.thickness_m(x)
-        if self._accepts_warm_start(evaluate) and self._pending_key is not None:
+        warm = self._accepts_warm_start(evaluate)
+        if warm and self._pending_key is not None:
             self._load_pending_warm_start()
-        extra = {"warm_start": self.warm_start} if self._accepts_warm_start(evaluate) else {}
+        extra = {"warm_start": self.warm_start} if warm else {}
         try:
             ev = evaluate(self.cfg, t, case=self.cfg.case, functions=p.functions, **extra)
         except SOLVE_FAILURES as exc:
@@ -656,10 +654,11 @@ class MMAEvaluate:
                "newton_tol": self.cfg.solver.newton_tol,
                "coupling_tol": self.cfg.solver.coupling_tol,
                "forward_time_s": float(getattr(ev, "forward_time", math.nan)),
-               "adjoint_time_s": float(getattr(ev, "adjoint_time", math.nan))}
+               "adjoint_time_s": float(getattr(ev, "adjoint_time", math.nan)),
+               "warm_start": self.warm_start is not None}
         if self.log_path is not None:
             _append_line(self.log_path, rec)
-        if extra and getattr(ev, "warm_start", None) is not None:
+        if warm and getattr(ev, "warm_start", None) is not None:
             self._keep_warm_start(x, ev.warm_start)
         if self.progress is not None:
             self.progress(f"  evaluation {self.n_calls}: CT_ave = {ct:.6g} ({ct / b.CT - 1:+.2%}), "
