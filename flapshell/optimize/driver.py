@@ -107,6 +107,12 @@ class RunSettings:
         problems (docs/optimize.md, "Fresh runs, session 10"): it kept case 1's thrust run out
         of its early oscillation but not out of the slow tail, and near case 2's power optimum
         it shortened steps that were still making progress.
+    move_adapt_tol : float
+        With ``move_adapt``, an objective counts as worse only when it exceeds the previous
+        one by more than ``move_adapt_tol`` times its magnitude, so that the noise of the
+        evaluations (C_P carries about 5e-6 relative at solver tolerance 1e-8; the power runs'
+        objectives wobbled by 1e-5 to 2e-5 near their optima) does not shrink the steps of a
+        run that is still making progress. [0, 1); 0 counts any increase.
     """
 
     mma: MMASettings = field(default_factory=MMASettings)
@@ -116,6 +122,7 @@ class RunSettings:
     move_shrink: float = 0.5
     move_regrow: float = 2.0
     move_adapt: bool = False
+    move_adapt_tol: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.mma, MMASettings):
@@ -133,6 +140,9 @@ class RunSettings:
             raise ValueError(f"move_regrow = {v!r} is outside its allowed range [1, 10]")
         if not isinstance(self.move_adapt, (bool, np.bool_)):
             raise ValueError(f"move_adapt = {self.move_adapt!r} must be True or False")
+        v = self.move_adapt_tol
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= v < 1.0):
+            raise ValueError(f"move_adapt_tol = {v!r} is outside its allowed range [0, 1)")
 
     def to_dict(self) -> dict:
         """JSON-serialisable form (tuples become lists)."""
@@ -489,7 +499,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
                     settings.step_back, state.move, move,
                 )
                 state = replace(state, x=x_trial, move=move)
-        if n_failed == 0 and settings.move_adapt and records and _worse(f0, fval, records[-1], settings.mma):
+        if (n_failed == 0 and settings.move_adapt and records
+                and _worse(f0, fval, records[-1], settings.mma, settings.move_adapt_tol)):
             move = state.move * settings.move_shrink
             logger.info("iteration %d: objective %.10g worse than %.10g at a feasible pair, move "
                         "limit %.3g -> %.3g", state.iteration, f0, float(records[-1]["f0"]),
@@ -535,9 +546,11 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     return _result(records[-1], out_dir, n_failed_total)
 
 
-def _worse(f0: float, fval, prev: dict, mma: MMASettings) -> bool:
-    """True when ``f0`` exceeds the previous record's objective and both iterates are feasible."""
-    return (f0 > float(prev["f0"]) and scaled_violation(fval, mma) <= mma.feas_tol
+def _worse(f0: float, fval, prev: dict, mma: MMASettings, tol: float = 0.0) -> bool:
+    """True when ``f0`` exceeds the previous record's objective by more than ``tol`` times its
+    magnitude and both iterates are feasible."""
+    f_prev = float(prev["f0"])
+    return (f0 > f_prev + tol * abs(f_prev) and scaled_violation(fval, mma) <= mma.feas_tol
             and float(prev["max_violation"]) <= mma.feas_tol)
 
 

@@ -375,13 +375,23 @@ def paper_run_settings(max_iter: int = 50, **mma_overrides) -> RunSettings:
     mm) four thin root elements of case 3's thrust run cycled with period 2 for 28 iterations
     until a resume lowered it to 1e-3; the floor binds only for variables whose asymptotes keep
     contracting, and 1e-3 gave case 1's thrust run the same iterates through iteration 23
-    (docs/optimize.md). The evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
+    (docs/optimize.md). ``move_adapt = True`` with ``move_adapt_tol = 1e-4`` (since
+    2026-12-17): an objective worse than the last one's by more than 1e-4 of its magnitude, at
+    two feasible iterates, halves the move limit for that step (it regrows by 2 after each
+    first-try iteration that is not worse). With full 0.2 steps from the start, case 1's
+    thrust run oscillated (C_T/C_T0 1.0668, 1.0375, 1.0717, 1.0550, 1.0731 at iterations
+    1-5) into a slow climb (1.0794 at iteration 31, KKT 5e-4, where the committed run was at
+    1.0950); with the rule one halving at iteration 2 kept it out of that (1.09495 at 31). The
+    threshold lies between that oscillation (1e-2 to 3e-2) and the wobble of the power runs'
+    objectives near their optima (1e-5 to 2e-5, the noise of C_P at solver tolerance 1e-8),
+    which without it halved case 2's power run's steps six times near its optimum. The
+    evaluations use the solver tolerance :data:`GRADIENT_SOLVER_TOL`
     unless :func:`optimize_case` gets ``solver_tol``. ``mma_overrides`` replace any
     :class:`~flapshell.optimize.mma.MMASettings` field.
     """
     mma = MMASettings(**{"move": 0.2, "kkt_tol": 1e-5, "f_tol": 1e-5, "x_tol": 1e-3,
                          "feas_tol": 1e-4, "asymin": 1e-3, **mma_overrides})
-    return RunSettings(mma=mma, max_iter=max_iter)
+    return RunSettings(mma=mma, max_iter=max_iter, move_adapt=True, move_adapt_tol=1e-4)
 
 
 def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None,

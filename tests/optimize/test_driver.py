@@ -286,6 +286,32 @@ def test_move_adapt_shrinks_after_a_worse_feasible_objective(tmp_path, caplog):
                for r in caplog.records)
     with pytest.raises(ValueError, match="move_adapt = 1 must be True or False"):
         RunSettings(move_adapt=1)
+    with pytest.raises(ValueError, match=r"move_adapt_tol = 1.0 is outside its allowed range \[0, 1\)"):
+        RunSettings(move_adapt_tol=1.0)
+
+
+def test_move_adapt_tol_ignores_a_worsening_below_it(tmp_path):
+    """move_adapt_tol: the same bump (5 on an objective of size 1-10) shrinks the move limit
+    under a tolerance of 0.01, not under one of 0.9 (a worsening within the evaluations' noise
+    leaves the step alone)."""
+    def bumped(x):
+        f0, df0, fv, dfv = toy(x)
+        calls["n"] += 1
+        return (f0 + 5.0 if calls["n"] == 5 else f0), df0, fv, dfv
+
+    mma = MMASettings(feas_tol=1e-4)
+    moves = {}
+    for tol in (0.01, 0.9):
+        calls = {"n": 0}
+        run_mma(bumped, TOY_X0, *TOY_BOUNDS,
+                RunSettings(mma=mma, max_iter=6, move_adapt=True, move_adapt_tol=tol),
+                tmp_path / f"tol{tol}")
+        hist = read_history(tmp_path / f"tol{tol}")
+        moves[tol] = list(hist["move"])
+        bump = (hist["objective"][4] - hist["objective"][3]) / abs(hist["objective"][3])
+        assert 0.01 < bump < 0.9
+    assert moves[0.01] == [0.5, 0.5, 0.5, 0.5, 0.25, 0.5]
+    assert moves[0.9] == [0.5] * 6
 
 
 def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
