@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import json
+import platform
 from pathlib import Path
+
+
+def machine() -> str:
+    """The processor and system the figures were measured on."""
+    return f"{platform.processor() or platform.machine()}, {platform.system()}"
 
 
 def save(name: str, out: dict) -> Path:

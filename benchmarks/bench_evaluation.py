@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import platform
 import resource
 import time
 from dataclasses import replace
@@ -30,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _report import save
+from _report import machine, save
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -96,7 +95,7 @@ def main() -> None:
         print(rec, flush=True)
         records.append(rec)
     out = {
-        "machine": f"{platform.processor() or platform.machine()}, {platform.system()}",
+        "machine": machine(),
         "solver_tol": tol,
         "adjoint_tol": ADJOINT_TOL,
         "designs": records,

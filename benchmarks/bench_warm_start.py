@@ -19,7 +19,6 @@ Prints and saves benchmarks/results/bench_warm_start.json.
 
 from __future__ import annotations
 
-import platform
 import resource
 import time
 from dataclasses import replace
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _report import save
+from _report import machine, save
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,7 +108,7 @@ def main() -> None:
         print(rec, flush=True)
         records.append(rec)
     out = {
-        "machine": f"{platform.processor() or platform.machine()}, {platform.system()}",
+        "machine": machine(),
         "solver_tol": tol,
         "pairs": records,
         "total_forward_s": {"cold": round(sum(r["cold"]["forward_s"] for r in records), 1),
