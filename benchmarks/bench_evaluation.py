@@ -5,7 +5,7 @@ An MMA iteration costs one evaluation: the forward aeroelastic run (paper mesh, 
 (power problems), at the solver tolerances of the optimization runs
 (:data:`~flapshell.optimize.problems.GRADIENT_SOLVER_TOL` for Newton and the coupling,
 :data:`~flapshell.optimize.problems.ADJOINT_TOL` for the adjoint's linear solves). The designs are the uniform wing
-and committed iterates of ``results/paper`` (thin-root thrust designs, where the structural
+and committed iterates of ``results/paper-2026-12-15`` (thin-root thrust designs, where the structural
 Newton works hardest, and a power design). Each design is evaluated once, after a one-cycle
 warm-up that compiles the kernels, in this one process; the record gives the forward and
 adjoint times, the Newton iterations (of the attempts that converged), the aeroelastic
@@ -33,7 +33,7 @@ from _report import machine, save
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# (name, case, checkpoint under results/paper or None for the uniform wing, iteration, functions)
+# (name, case, checkpoint under results/paper-2026-12-15 or None for the uniform wing, iteration, functions)
 DESIGNS = (
     ("uniform case 1, C_T", 1, None, 0, ("CT",)),
     ("case 2 thrust iterate 63, C_T", 2, "case2/max-thrust/checkpoint", 63, ("CT",)),
@@ -74,7 +74,7 @@ def main() -> None:
     for name, case, ckpt, it, functions in DESIGNS:
         cfg = with_overrides(Config(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
-        x = None if ckpt is None else load_iteration(ROOT / "results" / "paper" / ckpt, it)["x"] * 1e-3
+        x = None if ckpt is None else load_iteration(ROOT / "results" / "paper-2026-12-15" / ckpt, it)["x"] * 1e-3
         evaluate(with_overrides(cfg, time={"n_cycles": 1}), thickness=x, functions=functions,
                  tol=ADJOINT_TOL)
         counter.n = 0

@@ -3,7 +3,7 @@
 The optimization evaluations start each step's Newton solve (and the first aerodynamic solve)
 from the trajectory of the last completed iteration (:class:`flapshell.coupling.WarmStart`,
 :class:`flapshell.optimize.problems.MMAEvaluate`). For pairs of successive iterates of the
-committed paper-size runs (``results/paper``), early and late, thrust and power designs, this
+committed paper-size runs (``results/paper-2026-12-15``), early and late, thrust and power designs, this
 script runs design k cold (the reference) and then design k + 1 cold and warm-started from
 it, at the optimization's solver tolerance
 (:data:`~flapshell.optimize.problems.GRADIENT_SOLVER_TOL`), and records the forward wall time,
@@ -30,7 +30,7 @@ from _report import machine, save
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# (case, checkpoint under results/paper, iteration k; the pair is k -> k + 1)
+# (case, checkpoint under results/paper-2026-12-15, iteration k; the pair is k -> k + 1)
 PAIRS = (
     (2, "case2/min-power/checkpoint", 1),
     (1, "case1/max-thrust/checkpoint", 5),
@@ -89,8 +89,8 @@ def main() -> None:
     for case, ckpt, k in PAIRS:
         cfg = with_overrides(Config(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
-        x0 = load_iteration(ROOT / "results" / "paper" / ckpt, k)["x"] * 1e-3
-        x1 = load_iteration(ROOT / "results" / "paper" / ckpt, k + 1)["x"] * 1e-3
+        x0 = load_iteration(ROOT / "results" / "paper-2026-12-15" / ckpt, k)["x"] * 1e-3
+        x1 = load_iteration(ROOT / "results" / "paper-2026-12-15" / ckpt, k + 1)["x"] * 1e-3
         if not warmed_up:
             simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}), thickness=x0)
             warmed_up = True

@@ -95,7 +95,7 @@ class RunSettings:
         ``mma.move`` is multiplied by this (capped at ``mma.move``) before the next step, so a
         run recovers its step length once it has left the region that failed. 1 keeps a reduced
         move limit for good (the rule of flapshell before 2026-12-15, under which the case-2
-        thrust run of ``results/paper`` stalled at a move limit of 0.0016 after seven
+        thrust run of ``results/paper-2026-12-15`` stalled at a move limit of 0.0016 after seven
         failures). [1, 10].
     move_adapt : bool
         Also shrink the move limit by ``move_shrink`` after an iteration whose objective is

@@ -120,7 +120,7 @@ def _read(path):
 
 def test_an_active_constraint_is_at_its_limit_and_binds():
     """Activity needs the value within ACTIVE_TOL of the limit and a multiplier above the KKT
-    tolerance; the numbers are those of results/paper case 1 min-power (mass 0.25 % below its
+    tolerance; the numbers are those of results/paper-2026-12-15 case 1 min-power (mass 0.25 % below its
     limit with multiplier 4e-7, thrust at its limit with multiplier 0.58)."""
     assert constraint_activity(-2.49e-3, 4.03e-7, 1e-5) == (True, False)
     assert constraint_activity(-5.8e-7, 0.576, 1e-5) == (True, True)

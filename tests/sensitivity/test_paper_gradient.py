@@ -28,7 +28,7 @@ THIN_ROOT = Path(__file__).resolve().parents[1] / "data" / "case2_max_thrust_ite
 
 @pytest.mark.slow
 def test_gradient_at_a_thin_root_design_matches_finite_differences():
-    """Case 2, the design of iteration 63 of the paper-size thrust run (results/paper; a
+    """Case 2, the design of iteration 63 of the paper-size thrust run (results/paper-2026-12-15; a
     flapshell design, used here only as the point of the check): root elements at 0.3 mm, where
     the shell's Newton matrix has a condition number near 2e11. Converged to the default
     solver tolerance 1e-6 there, the adjoint gave dCT/dt_32 = -146.3 per m, twice the finite
