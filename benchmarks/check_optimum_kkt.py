@@ -3,8 +3,8 @@
 The optimizer's stopping rule tests the KKT residual with the gradients of its own last
 evaluation: warm-started from the previous iterate and converged to the run's gradient solver
 tolerance (:data:`flapshell.optimize.problems.GRADIENT_SOLVER_TOL`, 1e-8). At the thin-root
-designs of case 2 those gradients can be several times off (docs/optimize.md, "Fresh runs,
-session 12"), so a converged run is not yet a verified optimum. This script evaluates each
+designs of case 2 those gradients can be several times off (docs/optimize.md, "Paper-size
+runs", gradient accuracy), so a converged run is not yet a verified optimum. This script evaluates each
 optimum of a ``reproduce`` results folder again, cold (no warm start), with the Newton and
 coupling tolerances at ``--tol`` (default 1e-10), forms the problem's scaled functions and
 gradients exactly as the optimizer does (:class:`flapshell.optimize.problems.MMAEvaluate`),
@@ -35,13 +35,16 @@ import numpy as np
 from _report import machine, save
 
 
-def _baseline(problem: dict):
-    from flapshell.optimize.problems import Baseline
+def _baseline(cfg, run: Path, problem: dict):
+    """The optimizer's scaling: the case's stored baseline run (``caseN/baseline``, the layout of
+    ``reproduce``), reused as the optimizer reuses it; it must give the checkpoint's C_T0, C_P0."""
+    from flapshell.optimize.problems import run_baseline
 
-    return Baseline(case=int(problem["case"]), thickness_m=float("nan"),
-                    mass_kg=float(problem["mass0_kg"]), CT=float(problem["CT0"]),
-                    CP=float(problem["CP0"]), eta=float(problem["CT0"]) / float(problem["CP0"]),
-                    max_von_mises_Pa=float("nan"), folder=Path("."), summary={})
+    base = run_baseline(cfg, run.parent / "baseline")
+    if (base.CT, base.CP, base.mass_kg) != (problem["CT0"], problem["CP0"], problem["mass0_kg"]):
+        raise SystemExit(f"{run.parent / 'baseline'} is not the baseline of {run}: "
+                         f"C_T0 {base.CT} vs {problem['CT0']}, C_P0 {base.CP} vs {problem['CP0']}")
+    return base
 
 
 def check_run(run: Path, tol: float) -> dict:
@@ -58,9 +61,9 @@ def check_run(run: Path, tol: float) -> dict:
     last = int(read_history(ckpt)["iteration"][-1])
     it = load_iteration(ckpt, last)
     x = it["x"]
-    cfg = Config.from_dict(problem["config"])
-    cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
-    ev = MMAEvaluate(cfg, problem["problem"], _baseline(problem))
+    run_cfg = Config.from_dict(problem["config"])
+    cfg = replace(run_cfg, solver=replace(run_cfg.solver, newton_tol=tol, coupling_tol=tol))
+    ev = MMAEvaluate(cfg, problem["problem"], _baseline(run_cfg, run, problem))
     t0 = time.perf_counter()
     f0, df0, fval, dfdx = ev(x)
     seconds = time.perf_counter() - t0
