@@ -55,13 +55,24 @@ def quick_config(cfg: Config | None = None) -> Config:
 
     8 x 4 panels (64 elements; cases 2 and 4 then clamp 2 and 3 nodes, the fewest that still
     form an edge: 4 chordwise panels put a node on c/4, 4 spanwise panels one on l/4), 30 steps
-    per cycle (20 diverged in case 2 at step 9 on this mesh), 2 cycles. A forward run takes
-    about 4-5 s on the 2-core development machine; the numbers check the pipeline and are not
-    comparable with the paper's.
+    per cycle (20 diverged in case 2 at step 9 on this mesh), and the paper's 4 cycles.
+
+    Fewer cycles are not enough, even for a pipeline check. With 2 cycles (until 2026-12-17),
+    the last-cycle average sits right after the start-up. Its C_P is then mostly the change
+    of strain and kinetic energy over that cycle, not the power of a periodic response.
+    - The optimizer drove case 2's thrust design to C_P = -1.39 in 3 iterations.
+    - There, a Newton tolerance of 1e-8 fixed C_P only to 2.8e-5 (against 1e-10). So a cold
+      verification run differed from the warm-started evaluation by 4.7e-5 to 7.2e-5, above
+      ``VERIFY_TOL``, or diverged.
+    - The same design over 3 cycles: 1.7e-5; over 4 cycles: 2.9e-6.
+
+    A forward run takes 5-8 s on the 2-core development machine at the uniform wing
+    (tolerance 1e-6), 7-18 s in the optimization (1e-8). The numbers check the
+    pipeline and are not comparable with the paper's.
     """
     cfg = Config() if cfg is None else cfg
     return with_overrides(cfg, wing={"n_span": 8, "n_chord": 4},
-                          time={"steps_per_cycle": 30, "n_cycles": 2})
+                          time={"steps_per_cycle": 30, "n_cycles": 4})
 
 
 def _run_dir(out: Path, case: int, problem: str) -> Path:

@@ -21,7 +21,9 @@ def test_quick_config_keeps_an_edge_clamped_in_every_case():
     mesh = wing_mesh(cfg.wing)
     assert mesh.n_elements == 64
     assert [clamped_nodes(mesh, c).size for c in (1, 2, 3, 4)] == [5, 2, 9, 3]
-    assert cfg.time.n_steps == 60
+    # the paper's 4 cycles: with 2, the last-cycle C_P of the quick designs was start-up
+    # energy and not fixed to VERIFY_TOL by the solver tolerance (quick_config's docstring)
+    assert (cfg.time.steps_per_cycle, cfg.time.n_cycles) == (30, 4)
 
 
 def test_reproduce_writes_tables_figures_and_checks(tmp_path):
