@@ -916,7 +916,11 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                          f"bounds [{xmin}, {xmax}] mm of {p.name}, case {case}")
     evaluate = default_evaluate() if evaluate is None else evaluate
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").unlink(missing_ok=True)  # products of an older run are stale
+    old_summary = out_dir / "summary.json"
+    old_timing = (json.loads(old_summary.read_text()).get("timing")
+                  if resume and old_summary.is_file() else None)
+    n_evaluations_before = len(read_evaluations(ckpt / "evaluations.jsonl")) if resume else 0
+    old_summary.unlink(missing_ok=True)  # products of an older run are stale
 
     def say(line: str) -> None:
         logger.info(line)
@@ -986,8 +990,9 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     ver_config = _jsonable_config(ver_cfg)
     marker = ckpt / "verification.json"  # reuse on a resume of a finished run
     stored = json.loads(marker.read_text()) if marker.is_file() else {}
-    if (stored.get("x_sha1") == _x_key(result.x) and stored.get("config") == ver_config
-            and (out_dir / "optimum" / "summary.json").is_file()):
+    reused = (stored.get("x_sha1") == _x_key(result.x) and stored.get("config") == ver_config
+              and (out_dir / "optimum" / "summary.json").is_file())
+    if reused:
         ver = stored["summary"]
         say(f"case {case}, {p.name}: verification run of this design reused from "
             f"{out_dir / 'optimum'}")
@@ -1016,13 +1021,19 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                                 bounds_mm=(xmin, xmax), clamped=clamped_nodes(mesh, case),
                                 title=f"Case {case}: {p.name} thickness (mm)")
     os.replace(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
-    summary["timing"] = {
-        "wall_time_s": time.perf_counter() - t_start, "baseline_s": t_baseline,
-        "optimization_s": t_opt, "verification_s": t_ver,
-        "evaluations_s_all_sessions": float(sum(
-            r.get("forward_time_s", 0.0) + r.get("adjoint_time_s", 0.0)
-            for r in read_evaluations(ckpt / "evaluations.jsonl") if not r.get("failed"))),
-        "note": "wall_time_s is this call's (a resumed run counts from the restart)"}
+    evaluations = read_evaluations(ckpt / "evaluations.jsonl")
+    if old_timing is not None and reused and len(evaluations) == n_evaluations_before:
+        # A resume of a finished run that evaluated and verified nothing: the times stay
+        # those of the call that did the work, so that the summary does not change.
+        summary["timing"] = old_timing
+    else:
+        summary["timing"] = {
+            "wall_time_s": time.perf_counter() - t_start, "baseline_s": t_baseline,
+            "optimization_s": t_opt, "verification_s": t_ver,
+            "evaluations_s_all_sessions": float(sum(
+                r.get("forward_time_s", 0.0) + r.get("adjoint_time_s", 0.0)
+                for r in evaluations if not r.get("failed"))),
+            "note": "wall_time_s is this call's (a resumed run counts from the restart)"}
 
     _atomic_write(out_dir / "summary.json",
                   (json.dumps(summary, indent=2, default=_json_default) + "\n").encode())

@@ -323,9 +323,12 @@ def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
     finished = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40,
                              evaluate=fp3.evaluate, forward=fp3.forward)
     assert finished.summary["converged"]
+    written = (tmp_path / "done" / "summary.json").read_bytes()
     again = optimize_case(CFG, 4, "max-thrust", tmp_path / "done", max_iter=40, resume=True,
                           evaluate=fp3.evaluate, forward=fp3.forward,
                           mma_overrides={"asymin": 0.01})  # finished: nothing runs or changes
+    # not even the timing: it stays that of the call that did the work
+    assert (tmp_path / "done" / "summary.json").read_bytes() == written
     assert again.summary["settings_changes"] == []
     assert again.summary["settings"] == finished.summary["settings"]
     with pytest.raises(ValueError, match="asymin differ .* change_settings=True"):
