@@ -56,6 +56,18 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 FOUR_PI = 4.0 * math.pi
 
+# The kernels' fast-math flags: all of LLVM's except ``reassoc``. With ``fastmath=True``
+# (all flags), ``parallel=True`` and ``cache=True``, the kernels loaded from Numba's disk cache
+# gave other round-off than the same kernels compiled in the process (velocities 5e-16 apart;
+# a coupled run's C_T in the 16th digit, so a checkpointed optimization resumed in a later
+# process was not bit for bit when the first process had compiled them). Without
+# ``reassoc`` the two agree bit for bit (tests/aero/test_kernel_cache.py). The inner loops
+# run over independent points or segments, so they vectorize without reassociation; the one
+# that summed over points inside its loop (the velocity VJP) now stores the terms and sums
+# them after it. Cost against all flags: 1-10 % per kernel (benchmarks/bench_fastmath.py;
+# docs/performance.md, "Fast-math flags and the disk cache").
+FASTMATH = {"nnan", "ninf", "nsz", "arcp", "contract", "afn"}
+
 
 # --------------------------------------------------------------------------- JAX reference
 def segment_velocities_jax(points, a, b, gamma, core: float, mirror: bool = False):
@@ -135,7 +147,7 @@ def _det2(typingctx, a, b, c, d):
 # contiguous in memory. _velocities_kernel holds a block of points transposed (as the VJP
 # kernel does) and sweeps it once per segment; _normal_influence_kernel writes one row of
 # the matrix per point from the segments transposed (component-major).
-@nb.njit(inline="always", fastmath=True)
+@nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_geometry(px, py, pz, ax, ay, az, bx, by, bz, eps2):
     """r1 = p - a, r2 = p - b, r0 = b - a, c = r1 x r2 and den = |c|^2 + eps^2 |r0|^2 of one
     point and one segment (the terms every pair kernel starts from)."""
@@ -149,7 +161,7 @@ def _pair_geometry(px, py, pz, ax, ay, az, bx, by, bz, eps2):
     return r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den
 
 
-@nb.njit(inline="always", fastmath=True)
+@nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, den, eps2):
     """1/den, 1/n_i, D_i = r0.r_i / n_i and k = (D_1 - D_2) / den (den > 0), shared by the
     derivative kernels; n_i = sqrt(|r_i|^2 + eps^2)."""
@@ -161,7 +173,7 @@ def _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, den, eps2):
     return inv_den, i1, i2, d1, d2, (d1 - d2) * inv_den
 
 
-@nb.njit(inline="always", fastmath=True)
+@nb.njit(inline="always", fastmath=FASTMATH)
 def _pair(px, py, pz, ax, ay, az, bx, by, bz, eps2):
     """Velocity components per unit circulation (times 4 pi) of one segment at one point.
 
@@ -188,7 +200,7 @@ def _segment_ends(a, b, s, img):
     return b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
+@nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
     # Points are split into n_chunks contiguous blocks, one prange iteration each; a block
     # holds its points and its velocity sums transposed (component-major, contiguous over
@@ -221,7 +233,7 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
                 out[i0 + j, k] = v[k, j] / FOUR_PI
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
+@nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _normal_influence_kernel(points, normals, a, b, eps2, mirror, out):
     # seg_t (6, n_seg): a and b transposed, contiguous over segments, so that the inner loop
     # over segments (one row of out per point) vectorizes. The image m(b) -> m(a) is formed
@@ -319,7 +331,7 @@ def segment_normal_influence(points, normals, a, b, core: float, mirror: bool = 
 # partial with respect to its start point is chained to b (times m), its end point to a.
 
 
-@nb.njit(inline="always", fastmath=True)
+@nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_vjp(px, py, pz, ax, ay, az, bx, by, bz, wx, wy, wz, eps2):
     """u = (4 pi) velocity per unit circulation, and w^T du/d(p, a, b): 12 scalars."""
     r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
@@ -352,7 +364,7 @@ def _pair_vjp(px, py, pz, ax, ay, az, bx, by, bz, wx, wy, wz, eps2):
             g0x - g2x, g0y - g2y, g0z - g2z)
 
 
-@nb.njit(inline="always", fastmath=True)
+@nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_jvp(px, py, pz, ax, ay, az, bx, by, bz, dpx, dpy, dpz, dax, day, daz, dbx, dby, dbz, eps2):
     """u = (4 pi) velocity per unit circulation and its tangent du along (dp, da, db): 6 scalars."""
     r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
@@ -377,7 +389,7 @@ def _pair_jvp(px, py, pz, ax, ay, az, bx, by, bz, dpx, dpy, dpz, dax, day, daz, 
             k * dcx + cx * dk, k * dcy + cy * dk, k * dcz + cz * dk)
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
+@nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_dot, eps2, mirror,
                            out, out_dot):
     n_p = points.shape[0]
@@ -421,7 +433,7 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
         out_dot[i, 2] = tz / FOUR_PI
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
+@nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, points_bar, seg_bar):
     # Points are split into n_chunks contiguous blocks, one prange iteration each: a block owns
     # its rows of points_bar and its own slice seg_bar[chunk] (n_seg, 7: a_bar, b_bar,
@@ -443,6 +455,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
         vb = np.empty((3 * n_k, m))
         w = np.empty((3, m))
         q = np.zeros((3, m))
+        acc = np.empty((7, m))  # per-point terms of the segment's sums (see below)
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -466,6 +479,24 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
+                # The loop over points stores each point's terms and sums them afterwards:
+                # scalar sums inside it would need FASTMATH's left-out ``reassoc`` to vectorize
+                # (2.5x slower without).
+                for j in range(m):
+                    wx, wy, wz = w[0, j], w[1, j], w[2, j]
+                    (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
+                     gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
+                                                wx, wy, wz, eps2)
+                    acc[0, j] = wx * ux + wy * uy + wz * uz
+                    acc[1, j] = gax
+                    acc[2, j] = gay
+                    acc[3, j] = gaz
+                    acc[4, j] = gbx
+                    acc[5, j] = gby
+                    acc[6, j] = gbz
+                    q[0, j] += g * gpx
+                    q[1, j] += g * gpy
+                    q[2, j] += g * gpz
                 sax = 0.0
                 say = 0.0
                 saz = 0.0
@@ -473,20 +504,13 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
                 sby = 0.0
                 sbz = 0.0
                 for j in range(m):
-                    wx, wy, wz = w[0, j], w[1, j], w[2, j]
-                    (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
-                     gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
-                                                wx, wy, wz, eps2)
-                    sg += wx * ux + wy * uy + wz * uz
-                    sax += gax
-                    say += gay
-                    saz += gaz
-                    sbx += gbx
-                    sby += gby
-                    sbz += gbz
-                    q[0, j] += g * gpx
-                    q[1, j] += g * gpy
-                    q[2, j] += g * gpz
+                    sg += acc[0, j]
+                    sax += acc[1, j]
+                    say += acc[2, j]
+                    saz += acc[3, j]
+                    sbx += acc[4, j]
+                    sby += acc[5, j]
+                    sbz += acc[6, j]
                 o = 3 * img
                 seg_bar[c, s, o] += g * sax
                 seg_bar[c, s, o + 1] += g * sy * say
@@ -500,7 +524,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
                 points_bar[i0 + j, k] = q[k, j]
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
+@nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n_chunks,
                                  points_bar, normals_bar, seg_bar):
     # Same block structure as _velocities_vjp_sets_kernel; seg_bar[chunk] is (n_seg, 6: a_bar, b_bar)
@@ -558,7 +582,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
                 normals_bar[i0 + j, k] = q[3 + k, j] / FOUR_PI
 
 
-@nb.njit(inline="always", fastmath=True)
+@nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
     """u = (4 pi) velocity per unit circulation; adds g du_j/dp_k to G[j, k] (3 x 3).
 
@@ -595,7 +619,7 @@ def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
     return cx * k, cy * k, cz * k
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
+@nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, out, grad):
     n_p = points.shape[0]
     n_s = a.shape[0]
