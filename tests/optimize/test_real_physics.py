@@ -17,12 +17,16 @@ Checks against independent computations:
 
 Cost: about a minute on the 2-core machine (three coarse forward runs, one adjoint, compile).
 
-The full ``reproduce --quick`` (eight optimizations, about 6 minutes) is the slow test below.
+Slow tests below: the full ``reproduce --quick`` (eight optimizations, about 13 minutes), and
+an interrupted optimization resumed in a new process, bit for bit (about 5 minutes).
 """
 
 import csv
 from dataclasses import replace
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -155,3 +159,43 @@ def test_reproduce_quick_real_physics(tmp_path, capsys):
     assert len(s["runs"]) == 8 and not any("failed" in r for r in s["runs"].values())
     assert all(r["verification_agrees"] for r in s["runs"].values())
     assert (out / "tables.md").read_text().count("\n| ") >= 10
+
+
+_RESUME_CHILD = """
+import sys
+from flapshell.config import Config, with_overrides
+from flapshell.optimize.problems import optimize_case
+from flapshell.optimize.reproduce import quick_config
+cfg = with_overrides(quick_config(Config()), time={"n_cycles": 1})
+optimize_case(cfg, 1, "max-thrust", sys.argv[1], max_iter=int(sys.argv[2]),
+              resume=sys.argv[3] == "resume")
+"""
+
+
+@pytest.mark.slow
+def test_resume_in_a_new_process_is_bit_for_bit_real_physics(tmp_path):
+    """The issue's exact resume, on the real physics and across processes: a run stopped after
+    2 iterations by a process that compiled the Numba kernels, resumed to 3 by another that
+    loads them from the disk cache, equals an uninterrupted 3-iteration run in every array of
+    every checkpoint (the kernels once gave other round-off when loaded; docs/performance.md,
+    "Fast-math flags and the disk cache")."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba_cache")}  # empty: compiles
+
+    def child(folder, max_iter, mode):
+        subprocess.run([sys.executable, "-c", _RESUME_CHILD, str(tmp_path / folder),
+                        str(max_iter), mode], env=env, check=True, capture_output=True)
+
+    child("resumed", 2, "new")
+    child("resumed", 3, "resume")
+    child("straight", 3, "new")
+    files = {k: sorted((tmp_path / k / "checkpoint" / "iterations").glob("*.npz"))
+             for k in ("resumed", "straight")}
+    assert [f.name for f in files["resumed"]] == [f.name for f in files["straight"]]
+    assert len(files["resumed"]) == 3
+    for fa, fb in zip(files["resumed"], files["straight"]):
+        a, b = np.load(fa), np.load(fb)
+        assert a.files == b.files
+        for key in a.files:
+            assert np.array_equal(a[key], b[key]), f"{fa.name}: {key}"
+    assert ((tmp_path / "resumed" / "thickness.csv").read_bytes()
+            == (tmp_path / "straight" / "thickness.csv").read_bytes())
