@@ -62,9 +62,9 @@ FOUR_PI = 4.0 * math.pi
 # a coupled run's C_T in the 16th digit, so a checkpointed optimization resumed in a later
 # process was not bit for bit when the first process had compiled them). Without
 # ``reassoc`` the two agree bit for bit (tests/aero/test_kernel_cache.py). The inner loops
-# run over independent points or segments, so they vectorize without reassociation; the one
-# that summed over points inside its loop (the velocity VJP) now stores the terms and sums
-# them after it. Cost against all flags: 1-10 % per kernel (benchmarks/bench_fastmath.py;
+# run over independent points or segments, so they vectorize without reassociation; the two
+# VJP kernels, which summed over points inside theirs, store the terms and sum them after it
+# (_row_sums). Cost against all flags: -2 to +13 % per kernel (benchmarks/bench_fastmath.py;
 # docs/performance.md, "Fast-math flags and the disk cache").
 FASTMATH = {"nnan", "ninf", "nsz", "arcp", "contract", "afn"}
 
@@ -433,6 +433,22 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
         out_dot[i, 2] = tz / FOUR_PI
 
 
+@nb.njit(inline="always", fastmath=FASTMATH)
+def _row_sums(acc, m):
+    """Sums over the first ``m`` columns of rows 0-5 of ``acc``: a segment's end-point
+    cotangents from the per-point terms that the VJP kernels store in their vectorized loop
+    (summing inside it would need ``reassoc``, which FASTMATH leaves out)."""
+    s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+    for j in range(m):
+        s0 += acc[0, j]
+        s1 += acc[1, j]
+        s2 += acc[2, j]
+        s3 += acc[3, j]
+        s4 += acc[4, j]
+        s5 += acc[5, j]
+    return s0, s1, s2, s3, s4, s5
+
+
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, points_bar, seg_bar):
     # Points are split into n_chunks contiguous blocks, one prange iteration each: a block owns
@@ -479,38 +495,26 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
-                # The loop over points stores each point's terms and sums them afterwards:
-                # scalar sums inside it would need FASTMATH's left-out ``reassoc`` to vectorize
-                # (2.5x slower without).
+                # The loop over points stores each point's terms, summed after it (_row_sums;
+                # sums inside it would need ``reassoc`` to vectorize: 2.5x slower without).
                 for j in range(m):
                     wx, wy, wz = w[0, j], w[1, j], w[2, j]
                     (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
                      gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
                                                 wx, wy, wz, eps2)
-                    acc[0, j] = wx * ux + wy * uy + wz * uz
-                    acc[1, j] = gax
-                    acc[2, j] = gay
-                    acc[3, j] = gaz
-                    acc[4, j] = gbx
-                    acc[5, j] = gby
-                    acc[6, j] = gbz
+                    acc[0, j] = gax
+                    acc[1, j] = gay
+                    acc[2, j] = gaz
+                    acc[3, j] = gbx
+                    acc[4, j] = gby
+                    acc[5, j] = gbz
+                    acc[6, j] = wx * ux + wy * uy + wz * uz
                     q[0, j] += g * gpx
                     q[1, j] += g * gpy
                     q[2, j] += g * gpz
-                sax = 0.0
-                say = 0.0
-                saz = 0.0
-                sbx = 0.0
-                sby = 0.0
-                sbz = 0.0
+                sax, say, saz, sbx, sby, sbz = _row_sums(acc, m)
                 for j in range(m):
-                    sg += acc[0, j]
-                    sax += acc[1, j]
-                    say += acc[2, j]
-                    saz += acc[3, j]
-                    sbx += acc[4, j]
-                    sby += acc[5, j]
-                    sbz += acc[6, j]
+                    sg += acc[6, j]
                 o = 3 * img
                 seg_bar[c, s, o] += g * sax
                 seg_bar[c, s, o + 1] += g * sy * say
@@ -537,6 +541,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
         m = ((c + 1) * n_p) // n_chunks - i0
         x = np.empty((6, m))  # p, n/(4 pi) of the block
         q = np.zeros((6, m))  # p_bar, normals_bar of the block
+        acc = np.empty((6, m))  # per-point terms of the segment's sums (_row_sums)
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -545,30 +550,25 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
-                sax = 0.0
-                say = 0.0
-                saz = 0.0
-                sbx = 0.0
-                sby = 0.0
-                sbz = 0.0
                 for j in range(m):
                     wbar = A_bar_t[s, i0 + j]
                     wx, wy, wz = wbar * x[3, j], wbar * x[4, j], wbar * x[5, j]
                     (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
                      gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
                                                 wx, wy, wz, eps2)
-                    sax += gax
-                    say += gay
-                    saz += gaz
-                    sbx += gbx
-                    sby += gby
-                    sbz += gbz
+                    acc[0, j] = gax
+                    acc[1, j] = gay
+                    acc[2, j] = gaz
+                    acc[3, j] = gbx
+                    acc[4, j] = gby
+                    acc[5, j] = gbz
                     q[0, j] += gpx
                     q[1, j] += gpy
                     q[2, j] += gpz
                     q[3, j] += wbar * ux
                     q[4, j] += wbar * uy
                     q[5, j] += wbar * uz
+                sax, say, saz, sbx, sby, sbz = _row_sums(acc, m)
                 o = 3 * img
                 seg_bar[c, s, o] += sax
                 seg_bar[c, s, o + 1] += sy * say
