@@ -433,6 +433,18 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
         out_dot[i, 2] = tz / FOUR_PI
 
 
+@nb.njit(inline="always")
+def _store_ends(acc, j, gax, gay, gaz, gbx, gby, gbz):
+    """Column ``j`` of rows 0-5 of ``acc``: one point's terms of a segment's end-point
+    cotangents, summed over the points by :func:`_row_sums`."""
+    acc[0, j] = gax
+    acc[1, j] = gay
+    acc[2, j] = gaz
+    acc[3, j] = gbx
+    acc[4, j] = gby
+    acc[5, j] = gbz
+
+
 @nb.njit(inline="always", fastmath=FASTMATH)
 def _row_sums(acc, m):
     """Sums over the first ``m`` columns of rows 0-5 of ``acc``: a segment's end-point
@@ -502,12 +514,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
                     (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
                      gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
                                                 wx, wy, wz, eps2)
-                    acc[0, j] = gax
-                    acc[1, j] = gay
-                    acc[2, j] = gaz
-                    acc[3, j] = gbx
-                    acc[4, j] = gby
-                    acc[5, j] = gbz
+                    _store_ends(acc, j, gax, gay, gaz, gbx, gby, gbz)
                     acc[6, j] = wx * ux + wy * uy + wz * uz
                     q[0, j] += g * gpx
                     q[1, j] += g * gpy
@@ -556,12 +563,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
                     (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,
                      gbx, gby, gbz) = _pair_vjp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
                                                 wx, wy, wz, eps2)
-                    acc[0, j] = gax
-                    acc[1, j] = gay
-                    acc[2, j] = gaz
-                    acc[3, j] = gbx
-                    acc[4, j] = gby
-                    acc[5, j] = gbz
+                    _store_ends(acc, j, gax, gay, gaz, gbx, gby, gbz)
                     q[0, j] += gpx
                     q[1, j] += gpy
                     q[2, j] += gpz
