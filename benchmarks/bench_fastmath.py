@@ -47,12 +47,10 @@ def _as_tuple(x) -> tuple:
     return x if isinstance(x, tuple) else (x,)
 
 
-def _swap(kernels: dict) -> dict:
-    """Put ``kernels`` (name -> dispatcher) into the module; return the ones they replace."""
-    old = {k: getattr(bs, k) for k in kernels}
+def _use(kernels: dict) -> None:
+    """Put ``kernels`` (name -> dispatcher) into the module, where its functions call them."""
     for k, v in kernels.items():
         setattr(bs, k, v)
-    return old
 
 
 def main(repeats: int = 15, inner: int = 5) -> None:
@@ -64,24 +62,25 @@ def main(repeats: int = 15, inner: int = 5) -> None:
     mine = {k: getattr(bs, k) for k in KERNELS}
     variants = {"FASTMATH": mine, "fastmath=True": all_flags}
     times = {name: {c: [] for c in calls} for name in variants}
+    values = {}
     for name, ks in variants.items():  # compile, and check agreement
-        _swap(ks)
-        times[name]["_values"] = {c: _as_tuple(f()) for c, f in calls.items()}
-    _swap(mine)
+        _use(ks)
+        values[name] = {c: _as_tuple(f()) for c, f in calls.items()}
+    _use(mine)
     for c in calls:
-        for x, y in zip(times["FASTMATH"]["_values"][c], times["fastmath=True"]["_values"][c]):
+        for x, y in zip(values["FASTMATH"][c], values["fastmath=True"][c]):
             scale = np.max(np.abs(y))
             if not np.max(np.abs(np.asarray(x) - y)) <= 1e-12 * scale:
                 raise SystemExit(f"{c}: the two flag sets disagree beyond round-off")
     for _ in range(repeats):
         for c, f in calls.items():
             for name, ks in variants.items():
-                _swap(ks)
+                _use(ks)
                 t0 = time.process_time()
                 for _ in range(inner):
                     f()
                 times[name][c].append((time.process_time() - t0) / inner)
-    _swap(mine)
+    _use(mine)
     out = {"machine": machine(), "threads": nb.get_num_threads(), "repeats": repeats}
     for c in calls:
         ratios = np.array(times["FASTMATH"][c]) / np.array(times["fastmath=True"][c])

@@ -919,7 +919,6 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     old_summary = out_dir / "summary.json"
     old_timing = (json.loads(old_summary.read_text()).get("timing")
                   if resume and old_summary.is_file() else None)
-    n_evaluations_before = len(read_evaluations(ckpt / "evaluations.jsonl")) if resume else 0
     old_summary.unlink(missing_ok=True)  # products of an older run are stale
 
     def say(line: str) -> None:
@@ -1021,8 +1020,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                                 bounds_mm=(xmin, xmax), clamped=clamped_nodes(mesh, case),
                                 title=f"Case {case}: {p.name} thickness (mm)")
     os.replace(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
-    evaluations = read_evaluations(ckpt / "evaluations.jsonl")
-    if old_timing is not None and reused and len(evaluations) == n_evaluations_before:
+    if old_timing is not None and reused and fun.n_calls == 0:
         # A resume of a finished run that evaluated and verified nothing: the times stay
         # those of the call that did the work, so that the summary does not change.
         summary["timing"] = old_timing
@@ -1032,7 +1030,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
             "optimization_s": t_opt, "verification_s": t_ver,
             "evaluations_s_all_sessions": float(sum(
                 r.get("forward_time_s", 0.0) + r.get("adjoint_time_s", 0.0)
-                for r in evaluations if not r.get("failed"))),
+                for r in read_evaluations(ckpt / "evaluations.jsonl") if not r.get("failed"))),
             "note": "wall_time_s is this call's (a resumed run counts from the restart)"}
 
     _atomic_write(out_dir / "summary.json",
