@@ -36,6 +36,7 @@ import numba as nb
 import numpy as np
 
 import flapshell
+from flapshell.runtime import setup
 from flapshell.aero.biot_savart import (
     _as_points,
     segment_normal_influence,
@@ -212,7 +213,7 @@ def timed_pair(forward, derivative, repeats: int) -> dict[str, float]:
 
 
 def main(repeats: int = 40) -> dict:
-    flapshell.enable_x64()
+    setup()
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(N_POINTS, 3))
     a = 3.0 * rng.normal(size=(N_SEG, 3))

@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import simulate_coupled
 
@@ -26,7 +27,7 @@ from _report import save
 
 
 def main() -> None:
-    flapshell.enable_x64()
+    setup()
     cfg = Config()
     simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}))  # compile (one cycle)
     load0 = os.getloadavg()[0]

@@ -65,7 +65,7 @@ def main() -> None:
     from flapshell.optimize.problems import ADJOINT_TOL, GRADIENT_SOLVER_TOL
     from flapshell.sensitivity import evaluate
 
-    flapshell.enable_x64()
+    setup()
     counter = _FailedAttempts()
     logging.getLogger("flapshell.coupling").addHandler(counter)
     logging.getLogger("flapshell.coupling").setLevel(logging.INFO)

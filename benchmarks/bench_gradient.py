@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import simulate_coupled
 from flapshell.sensitivity import adjoint_gradients, direct_derivatives
@@ -29,7 +30,7 @@ from _report import save
 
 
 def main() -> None:
-    flapshell.enable_x64()
+    setup()
     cfg = Config()
     warm = simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}))
     adjoint_gradients(warm, ("CT", "CP"))

@@ -55,7 +55,7 @@ def main() -> dict:
     from flapshell.structure.flapping import simulate_in_vacuo, wing_model
     from flapshell.structure.rotating import flapping_frame
 
-    flapshell.enable_x64()
+    setup()
     cfg = Config()
     model = wing_model(cfg)
     frame = flapping_frame(cfg.kinematics, cfg.wing.root_offset)

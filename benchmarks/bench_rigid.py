@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_rigid
 
@@ -40,7 +41,7 @@ def profile_split(cfg: Config) -> dict[str, float]:
 
 
 def main() -> None:
-    flapshell.enable_x64()
+    setup()
     base = Config()
     run_rigid(with_overrides(base, time={"n_cycles": 1, "steps_per_cycle": 10}))  # warm-up
     results = {"machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),

@@ -28,10 +28,10 @@ POLICIES = ("ACTIVE", "PASSIVE")
 _CHILD = r"""
 import json, resource, time
 import numpy as np
-import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.sensitivity import evaluate
-flapshell.enable_x64()
+setup()
 cfg = with_overrides(Config(), case=3)
 evaluate(with_overrides(cfg, time={"n_cycles": 1}), functions=("CT", "CP"))
 t0 = time.perf_counter()

@@ -51,7 +51,7 @@ def main() -> None:
     from flapshell.runs import coefficient_summary
     from flapshell.structure import solvers
 
-    flapshell.enable_x64()
+    setup()
     counts = {"fac": 0, "it": 0, "failed": 0}
     orig = solvers.gen_alpha_step
 

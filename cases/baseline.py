@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_flexible, run_rigid
 
@@ -21,7 +21,7 @@ PAPER_MASS_G = 7.0
 
 
 def main() -> None:
-    flapshell.enable_x64()
+    setup()
     root = Path("results/baseline")
     rows = []
     for case in (1, 2, 3, 4):

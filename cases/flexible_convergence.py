@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_flexible
 
@@ -16,7 +16,7 @@ RUNS = [((16, 8), 100), ((8, 4), 50), ((24, 12), 50), ((16, 8), 25)]  # (16 x 8,
 
 
 def main() -> None:
-    flapshell.enable_x64()
+    setup()
     out = Path("results/flexible_convergence")
     out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -11,7 +11,7 @@ import json
 import time
 from pathlib import Path
 
-import flapshell
+from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_rigid
 
@@ -21,7 +21,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--joint-only", action="store_true", help="only the joint panel + time-step refinement")
     args = ap.parse_args()
-    flapshell.enable_x64()
+    setup()
     panels = [(8, 4), (16, 8)] if args.quick else [(8, 4), (16, 8), (24, 12), (32, 16)]
     steps = [25, 50] if args.quick else [25, 50, 100]
     only_joint = args.joint_only

@@ -1,36 +1,120 @@
-"""Results folders: summary.json, history.csv, fields.npz, figures; written atomically.
+"""Files: atomic writes, JSON conversion, results folders, thickness files, VTK series.
 
-A run writes into a hidden temporary folder beside the target and renames it into place
-only when everything is written, so an interrupted or failed run never leaves a
-half-written results folder (an existing folder of the same name is replaced only then).
-:func:`read_results` reads a folder back.
+Every file flapshell writes goes through one of two mechanisms, so that an interruption never
+leaves a torn file or a half-written folder:
+
+* :func:`atomic_write_bytes` (and :func:`atomic_savez`, :func:`append_line`) for single files:
+  the bytes go to a temporary file in the same folder, are flushed to disk and moved into place
+  with :func:`os.replace`, so a reader sees the old file or the new one;
+* :func:`results_folder` for a whole results folder: the run writes into a hidden temporary
+  folder beside the target, which is renamed into place only when everything is written (an
+  existing folder of the same name is replaced only then).
+
+:func:`json_default` converts NumPy values and paths for :func:`json.dumps`;
+:func:`read_results` reads a results folder back and :func:`read_thickness` a thickness file.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import meshio
 import numpy as np
 
+#: Physical range (m) of an element thickness read from a file.
+THICKNESS_RANGE_M = (1e-6, 0.05)
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+
+def json_default(x: Any) -> Any:
+    """``default`` of :func:`json.dumps`: arrays become lists, NumPy scalars Python numbers,
+    paths strings; anything else is a TypeError naming its type."""
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
-    return x
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def json_bytes(obj: Any, indent: int | None = 2) -> bytes:
+    """``obj`` as JSON (UTF-8, a newline at the end), NumPy values converted by :func:`json_default`."""
+    return (json.dumps(obj, indent=indent, default=json_default) + "\n").encode()
+
+
+def json_roundtrip(obj: Any) -> Any:
+    """``obj`` as it reads back from JSON (NumPy values and paths converted, tuples as lists):
+    the form to compare with what a file holds."""
+    return json.loads(json.dumps(obj, default=json_default))
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file in the same folder, flushed to
+    disk, then moved into place. On an error the temporary file is removed and ``path`` is left
+    as it was."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_savez(path: str | Path, arrays: Mapping[str, Any]) -> None:
+    """:func:`numpy.savez` of ``arrays`` to ``path``, atomically (:func:`atomic_write_bytes`)."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def append_line(path: str | Path, record: Any) -> None:
+    """Append ``record`` as one JSON line to ``path`` and flush it to disk (a log that an
+    interruption can only cut at its last line)."""
+    with open(path, "a") as fh:
+        fh.write(json.dumps(record, default=json_default) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def read_lines(path: str | Path) -> list[dict]:
+    """The records of a JSON-lines file written by :func:`append_line` (none if it does not
+    exist); a torn last line, from an interruption, is skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def csv_bytes(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> bytes:
+    """A CSV file of ``rows`` under ``header``; floats are written with ``repr`` (exact round
+    trip)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for r in rows:
+        w.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in r])
+    return buf.getvalue().encode()
 
 
 @contextmanager
@@ -57,7 +141,8 @@ def results_folder(out: str | Path) -> Iterator[Path]:
 
 
 def write_summary(folder: Path, summary: Mapping[str, Any]) -> None:
-    (folder / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    """``summary.json`` of a results folder (indented JSON, :func:`json_default` conversions)."""
+    (folder / "summary.json").write_bytes(json_bytes(summary))
 
 
 def write_history(folder: Path, columns: Mapping[str, np.ndarray]) -> None:
@@ -72,6 +157,7 @@ def write_history(folder: Path, columns: Mapping[str, np.ndarray]) -> None:
 
 
 def write_fields(folder: Path, **arrays: np.ndarray) -> None:
+    """``fields.npz`` of a results folder: the full arrays of a run, compressed."""
     np.savez_compressed(folder / "fields.npz", **{k: np.asarray(v) for k, v in arrays.items()})
 
 
@@ -94,6 +180,38 @@ def read_results(folder: str | Path) -> dict[str, Any]:
     return out
 
 
+def read_thickness(path: str | Path, n_elements: int, lo: float = THICKNESS_RANGE_M[0],
+                   hi: float = THICKNESS_RANGE_M[1]) -> np.ndarray:
+    """Element thicknesses (n_elements,) m from a CSV (one value per line, or a column named
+    ``thickness_m``) or NPY file; a wrong length or a value outside [lo, hi] m is a ValueError
+    naming the file, the element and the range."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"thickness file {str(path)!r} does not exist")
+    if path.suffix == ".npy":
+        t = np.load(path)
+    else:
+        with open(path) as f:
+            rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
+        if rows and "thickness_m" in rows[0]:
+            k = rows[0].index("thickness_m")
+            rows = [r[k] for r in rows[1:]]
+        else:
+            rows = [r[-1] for r in rows]
+        try:
+            t = np.array([float(x) for x in rows])
+        except ValueError as exc:
+            raise ValueError(f"thickness file {str(path)!r}: not a number ({exc})") from None
+    t = np.asarray(t, dtype=float).ravel()
+    if t.size != n_elements:
+        raise ValueError(f"thickness file {str(path)!r} has {t.size} values; the mesh has {n_elements} elements")
+    bad = ~np.isfinite(t) | (t < lo) | (t > hi)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"thickness of element {k} = {t[k]!r} m is outside the physical range [{lo}, {hi}] m")
+    return t
+
+
 def write_vtk_series(folder: Path, frames: list[dict]) -> None:
     """VTK time series of the wing and the wake for ParaView (``vtk/series_*.pvd``).
 
@@ -102,8 +220,6 @@ def write_vtk_series(folder: Path, frames: list[dict]) -> None:
     "wake_gamma": (m, n)}. Wing cells are the shell triangles with thickness (m) and pressure
     jump (Pa); wake cells are quads with their ring circulation (m^2/s).
     """
-    import meshio
-
     vtk = folder / "vtk"
     vtk.mkdir(parents=True, exist_ok=True)
     wing_entries, wake_entries = [], []

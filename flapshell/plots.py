@@ -10,13 +10,16 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 
-def _save(fig: Figure, path: str | Path) -> None:
+def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> None:
+    """Draw ``fig`` on an Agg canvas and save it as PNG at ``path``."""
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", format="png")
 
 
 def downstroke_instants(t_over_T: np.ndarray, n: int = 4) -> list[int]:
@@ -51,7 +54,7 @@ def plot_force_history(t_over_T: np.ndarray, series: dict[str, np.ndarray], path
     axes[-1].set_xlabel("t / T")
     if title:
         axes[0].set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_wing_wake(snapshots: Sequence[dict], path: str | Path, title: str = "", max_rows: int = 25) -> None:
@@ -66,16 +69,12 @@ def plot_wing_wake(snapshots: Sequence[dict], path: str | Path, title: str = "",
          "wake_gamma": s["wake_gamma"][:max_rows]}
         for s in snapshots
     ]
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
     g_all = np.concatenate([s["wake_gamma"].ravel() for s in snapshots if s["wake_gamma"].size] or [np.zeros(1)])
     gmax = float(np.max(np.abs(g_all))) or 1.0
     fig = Figure(figsize=(11, 8))
     n = len(snapshots)
     cols = 2
     rows = int(np.ceil(n / cols))
-    from matplotlib import colormaps
-
     cmap = colormaps["coolwarm"]
     for k, snap in enumerate(snapshots):
         ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
@@ -106,7 +105,7 @@ def plot_wing_wake(snapshots: Sequence[dict], path: str | Path, title: str = "",
         ax.tick_params(labelsize=6)
     if title:
         fig.suptitle(f"{title}   (wake colour: ring circulation, |max| = {gmax:.3g} m$^2$/s)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_tip_history(t_over_T: np.ndarray, tip: np.ndarray, chord: float, path: str | Path,
@@ -132,7 +131,7 @@ def plot_tip_history(t_over_T: np.ndarray, tip: np.ndarray, chord: float, path: 
         a.legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_power_parts(t_over_T: np.ndarray, parts: dict[str, np.ndarray], path: str | Path, title: str = "") -> None:
@@ -148,7 +147,7 @@ def plot_power_parts(t_over_T: np.ndarray, parts: dict[str, np.ndarray], path: s
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_gradient_maps(mesh, gradients: dict[str, np.ndarray], path: str | Path, clamped=None, title: str = "") -> None:
@@ -177,4 +176,4 @@ def plot_gradient_maps(mesh, gradients: dict[str, np.ndarray], path: str | Path,
         fig.colorbar(pc, ax=ax, shrink=0.8)
     if title:
         fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)

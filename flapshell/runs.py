@@ -1,7 +1,9 @@
 """Public drivers: one call runs a case and (optionally) writes its results folder.
 
-``run_rigid(cfg)`` is the rigid flapping wing of the paper (aerodynamics only); the CLI's
-``flapshell simulate --rigid`` is a thin wrapper around it.
+``run_rigid`` (the rigid flapping wing, aerodynamics only), ``run_in_vacuo`` (the shell with
+inertial loads only), ``run_flexible`` (the aeroelastic wing) and ``run_gradient`` (values and
+adjoint gradients); the command line's ``flapshell simulate`` and ``flapshell gradient`` are
+thin wrappers around them. Each folder is written atomically (:func:`flapshell.io.results_folder`).
 """
 
 from __future__ import annotations
@@ -14,11 +16,26 @@ from typing import Any
 
 import numpy as np
 
-from flapshell import __version__, enable_x64
+from tqdm import tqdm
+
+from flapshell import __version__
+from flapshell.aero.lattice import ring_corners
 from flapshell.aero.march import AeroHistory, aero_params, coefficients, flapping_motion, last_cycle_average, march
 from flapshell.config import Config, ConfigError
-from flapshell.io import results_folder, write_fields, write_history, write_summary
+from flapshell.coupling import (
+    coefficient_summary, coupled_histories, simulate_coupled, von_mises_summary, wing_inertial,
+)
+from flapshell.io import results_folder, write_fields, write_history, write_summary, write_vtk_series
 from flapshell.kinematics import beta
+from flapshell.mesh import clamped_nodes, wing_mesh
+from flapshell.plots import (
+    downstroke_instants, plot_force_history, plot_gradient_maps, plot_power_parts, plot_tip_history,
+    plot_wing_wake,
+)
+from flapshell.runtime import setup
+from flapshell.sensitivity import FUNCTIONS, evaluate
+from flapshell.sensitivity.adjoint import check_gradient_config
+from flapshell.structure.flapping import simulate_in_vacuo
 
 log = logging.getLogger(__name__)
 
@@ -35,16 +52,7 @@ class RunResult:
 def _progress(n_steps: int, enabled: bool, desc: str):
     if not enabled:
         return None
-    from tqdm import tqdm
-
     return tqdm(range(1, n_steps + 1), desc=desc, unit="step", leave=False)
-
-
-def coefficient_summary(coef: dict[str, np.ndarray], steps_per_cycle: int) -> dict[str, float]:
-    """Last-cycle averages CL_ave, CT_ave, CP_ave and eta = CT_ave / CP_ave (paper Eq. 27)."""
-    out = {f"{k}_ave": last_cycle_average(v, steps_per_cycle) for k, v in coef.items()}
-    out["eta"] = out["CT_ave"] / out["CP_ave"] if out["CP_ave"] != 0.0 else float("nan")
-    return out
 
 
 def run_rigid(cfg: Config, out: str | Path | None = None, progress: bool = False) -> RunResult:
@@ -54,7 +62,7 @@ def run_rigid(cfg: Config, out: str | Path | None = None, progress: bool = False
     and the raw per-step results; if ``out`` is given, writes summary.json, history.csv,
     fields.npz and the figures there (atomically).
     """
-    enable_x64()
+    setup()
     n_steps = cfg.time.n_steps
     if n_steps < cfg.time.steps_per_cycle:
         raise ValueError("time.n_cycles must be >= 1")
@@ -96,8 +104,6 @@ def run_rigid(cfg: Config, out: str | Path | None = None, progress: bool = False
 
 def write_rigid_results(out: str | Path, cfg: Config, summary: dict, history: dict, hist: AeroHistory) -> None:
     """Write the results folder of a rigid run (summary, history, fields, Fig. 3/4-style plots)."""
-    from flapshell.plots import downstroke_instants, plot_force_history, plot_wing_wake
-
     t_over_T = history["t_over_T"]
     marks = downstroke_instants(t_over_T)
     with results_folder(out) as tmp:
@@ -124,9 +130,7 @@ def run_in_vacuo(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     timings), history.csv (wingtip DOFs and energies per step), fields.npz (DOF history) and
     tip_history.png (paper Fig. 5 style) to ``out`` if given.
     """
-    from flapshell.structure.flapping import simulate_in_vacuo
-
-    enable_x64()
+    setup()
     res = simulate_in_vacuo(cfg, thickness=thickness)
     T = cfg.kinematics.period
     history = {
@@ -140,8 +144,6 @@ def run_in_vacuo(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     summary = {"kind": "in-vacuo", **res.summary(), "tip_w_max_m": res.peak_tip_w,
                "max_von_mises_Pa": res.von_mises_max, "version": __version__, "config": cfg.to_dict()}
     if out is not None:
-        from flapshell.plots import plot_tip_history
-
         with results_folder(out) as tmp:
             write_summary(tmp, summary)
             write_history(tmp, history)
@@ -149,63 +151,6 @@ def run_in_vacuo(cfg: Config, out: str | Path | None = None, progress: bool = Fa
             plot_tip_history(history["t_over_T"], res.tip, cfg.wing.chord, tmp / "tip_history.png",
                              title=f"Trailing-edge wingtip, in vacuo, case {cfg.case}")
     return RunResult(summary=summary, history=history, aero=None)
-
-
-def read_thickness(path: str | Path, n_elements: int, lo: float = 1e-6, hi: float = 0.05) -> np.ndarray:
-    """Element thicknesses (n_elements,) m from a CSV (one value per line, or a column named
-    ``thickness_m``) or NPY file; a wrong length or a value outside [lo, hi] m is a ValueError."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"thickness file {str(path)!r} does not exist")
-    if path.suffix == ".npy":
-        t = np.load(path)
-    else:
-        import csv
-
-        with open(path) as f:
-            rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
-        if rows and "thickness_m" in rows[0]:
-            k = rows[0].index("thickness_m")
-            rows = [r[k] for r in rows[1:]]
-        else:
-            rows = [r[-1] for r in rows]
-        try:
-            t = np.array([float(x) for x in rows])
-        except ValueError as exc:
-            raise ValueError(f"thickness file {str(path)!r}: not a number ({exc})") from None
-    t = np.asarray(t, dtype=float).ravel()
-    if t.size != n_elements:
-        raise ValueError(f"thickness file {str(path)!r} has {t.size} values; the mesh has {n_elements} elements")
-    bad = ~np.isfinite(t) | (t < lo) | (t > hi)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"thickness of element {k} = {t[k]!r} m is outside the physical range [{lo}, {hi}] m")
-    return t
-
-
-def von_mises_summary(res, cfg: Config, u_hist: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
-    """Peak von Mises stress of a coupled run ``res`` (:func:`~flapshell.coupling.simulate_coupled`).
-
-    ``u_hist`` : the run's displacement history (n_t, n_nodes, 6), if the caller has it.
-    Returns the (n_el,) peak per element over the run (Pa) and ``max_von_mises_Pa``,
-    ``max_von_mises_t_over_T``, ``max_von_mises_last_cycle_Pa`` and
-    ``max_von_mises_last_cycle_t_over_T``: over the whole run and over its last cycle, the
-    periodic response (the first cycle carries the start-up transient from rest).
-    """
-    from flapshell.structure import outputs
-
-    if u_hist is None:
-        u_hist = np.array([s.u for s in res.steps])
-    n = cfg.time.steps_per_cycle
-    vm_hist = outputs.von_mises_history(res.extra["model"], u_hist)  # (n_t, n_el), computed once
-    vm_el, vm_max, k_vm = outputs.peak_of(vm_hist)
-    _, vm_last, k_last = outputs.peak_of(vm_hist[-n:])
-    k_last += len(u_hist) - n
-    period = cfg.kinematics.period
-    return vm_el, {"max_von_mises_Pa": vm_max,
-                   "max_von_mises_t_over_T": float(res.steps[k_vm].t / period),
-                   "max_von_mises_last_cycle_Pa": vm_last,
-                   "max_von_mises_last_cycle_t_over_T": float(res.steps[k_last].t / period)}
 
 
 def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = False, thickness=None,
@@ -217,33 +162,31 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
     timings. History per step: coefficients, power parts, wingtip deformation. ``vtk``: also
     a VTK time series of the deformed wing (thickness, pressure) and the wake (circulation).
     """
-    from flapshell.coupling import coupled_histories, simulate_coupled
-    from flapshell.mesh import wing_mesh
-
-    enable_x64()
+    setup()
     mesh = wing_mesh(cfg.wing)
-    t_el = np.full(mesh.n_elements, cfg.material.thickness) if thickness is None else np.asarray(thickness, float)
-    if t_el.shape != (mesh.n_elements,):
-        raise ValueError(f"thickness has shape {t_el.shape}; the mesh has {mesh.n_elements} elements")
-    res = simulate_coupled(cfg, thickness=t_el, progress=_progress(cfg.time.n_steps, progress, "aeroelastic"))
-    h = coupled_histories(res)
+    thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
+                 else np.asarray(thickness, float))
+    if thickness.shape != (mesh.n_elements,):
+        raise ValueError(f"thickness has shape {thickness.shape}; the mesh has {mesh.n_elements} elements")
+    res = simulate_coupled(cfg, thickness=thickness, progress=_progress(cfg.time.n_steps, progress, "aeroelastic"))
+    hist = coupled_histories(res)
     n = cfg.time.steps_per_cycle
     u_hist = np.array([s.u for s in res.steps])  # the stress and the VTK fields share it
     vm_el, stress = von_mises_summary(res, cfg, u_hist)
-    mass_pair = 2.0 * float(np.sum(mesh.element_areas() * t_el) * cfg.material.density)
-    coef = {k: h[k] for k in ("CL", "CT", "CP")}
+    mass_pair = 2.0 * float(np.sum(mesh.element_areas() * thickness) * cfg.material.density)
+    coef = {k: hist[k] for k in ("CL", "CT", "CP")}
     summary: dict[str, Any] = {
         "kind": "flexible",
-        "case": res.extra["case"],
+        "case": res.case,
         **coefficient_summary(coef, n),
-        "CP_aero_ave": last_cycle_average(h["CP_aero"], n),
+        "CP_aero_ave": last_cycle_average(hist["CP_aero"], n),
         "mass_kg": mass_pair,
         **stress,
-        "tip_w_max_m": float(np.max(np.abs(h["tip_w_m"]))),
-        "tip_w_max_chords": float(np.max(np.abs(h["tip_w_m"])) / cfg.wing.chord),
-        "sub_iterations_mean": float(np.mean(h["sub_iterations"])),
-        "sub_iterations_max": int(np.max(h["sub_iterations"])),
-        "newton_iterations_per_step_mean": float(np.mean(h["newton_iterations"])),
+        "tip_w_max_m": float(np.max(np.abs(hist["tip_w_m"]))),
+        "tip_w_max_chords": float(np.max(np.abs(hist["tip_w_m"])) / cfg.wing.chord),
+        "sub_iterations_mean": float(np.mean(hist["sub_iterations"])),
+        "sub_iterations_max": int(np.max(hist["sub_iterations"])),
+        "newton_iterations_per_step_mean": float(np.mean(hist["newton_iterations"])),
         "n_steps": cfg.time.n_steps,
         "wall_time_s": res.wall_time,
         "time_aero_s": res.time_aero,
@@ -257,55 +200,48 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         "config": cfg.to_dict(),
     }
     if out is not None:
-        from flapshell.plots import downstroke_instants, plot_force_history, plot_power_parts, plot_tip_history, plot_wing_wake
-
-        tt = h["t_over_T"]
+        tt = hist["t_over_T"]
         marks = downstroke_instants(tt)
         q = 0.5 * cfg.flow.density * cfg.flow.velocity**3 * cfg.wing.chord * cfg.wing.length
         with results_folder(out) as tmp:
             write_summary(tmp, summary)
-            write_history(tmp, h)
+            write_history(tmp, hist)
             write_fields(tmp, t=res.t, u=u_hist, gamma=np.array([s.gamma for s in res.steps]),
-                         thickness=t_el, von_mises_peak_Pa=vm_el)
-            plot_force_history(tt, {"flexible CL": h["CL"], "flexible CT": h["CT"]}, tmp / "force_history.png",
-                               marks=marks, title=f"Flexible wing, case {res.extra['case']}")
-            tip = np.stack([h[k] for k in ("tip_u_m", "tip_v_m", "tip_w_m", "tip_rx_rad", "tip_ry_rad", "tip_rz_rad")], 1)
+                         thickness=thickness, von_mises_peak_Pa=vm_el)
+            plot_force_history(tt, {"flexible CL": hist["CL"], "flexible CT": hist["CT"]}, tmp / "force_history.png",
+                               marks=marks, title=f"Flexible wing, case {res.case}")
+            tip = np.stack([hist[k] for k in ("tip_u_m", "tip_v_m", "tip_w_m", "tip_rx_rad", "tip_ry_rad", "tip_rz_rad")], 1)
             plot_tip_history(tt, tip, cfg.wing.chord, tmp / "tip_history.png",
-                             title=f"Trailing-edge wingtip, case {res.extra['case']}")
+                             title=f"Trailing-edge wingtip, case {res.case}")
             last = slice(-n, None)
             if q > 0:
-                parts = {"input": h["P_input_W"][last] / q, "aerodynamic": h["P_aero_W"][last] / q,
-                         "strain-energy rate": h["SER_W"][last] / q, "KER rigid": h["KER_rigid_W"][last] / q,
-                         "KER deformational": h["KER_def_W"][last] / q, "damping": h["P_damp_W"][last] / q}
+                parts = {"input": hist["P_input_W"][last] / q, "aerodynamic": hist["P_aero_W"][last] / q,
+                         "strain-energy rate": hist["SER_W"][last] / q, "KER rigid": hist["KER_rigid_W"][last] / q,
+                         "KER deformational": hist["KER_def_W"][last] / q, "damping": hist["P_damp_W"][last] / q}
                 plot_power_parts(tt[last], parts, tmp / "power_parts.png", title="Input power and its parts (last cycle)")
             snaps = []
             for m in marks:
                 s = res.steps[m + 1]
-                from flapshell.coupling import wing_inertial
-
                 P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
                 grid = s.wake.grid(_te_corners(P)) if s.wake.n_rows else None
                 snaps.append({"label": f"t/T = {tt[m]:.2f}", "wing": P, "wake": grid, "wake_gamma": s.wake.strengths})
             plot_wing_wake(snaps, tmp / "wing_wake.png", title="Flexible wing and wake")
             if vtk:
-                from flapshell.coupling import wing_inertial
-                from flapshell.io import write_vtk_series
-
                 frames = []
                 for s in res.steps[1:]:
                     P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
                     dp_tri = np.repeat(s.delta_p.ravel(), 2)  # quad q -> triangles 2q, 2q+1
                     frames.append({"t": s.t, "wing_points": P.reshape(-1, 3), "triangles": mesh.triangles,
-                                   "thickness": t_el, "pressure": dp_tri,
+                                   "thickness": thickness, "pressure": dp_tri,
                                    "wake_grid": s.wake.grid(_te_corners(P)) if s.wake.n_rows else None,
                                    "wake_gamma": s.wake.strengths})
                 write_vtk_series(tmp, frames)
-    return RunResult(summary=summary, history=h, aero=None)
+    return RunResult(summary=summary, history=hist, aero=None)
 
 
 def _te_corners(P: np.ndarray) -> np.ndarray:
-    from flapshell.aero.lattice import ring_corners
-
+    """(ns+1, 3) trailing-edge ring corners of the wing nodes P (nc+1, ns+1, 3): where the wake
+    grid of a figure or a VTK frame closes."""
     return ring_corners(P)[-1]
 
 
@@ -320,12 +256,7 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
     |d_e| ~ 1e-4 m, thickness +/- fd_step d) and ``gradient_maps.png`` (Fig. 7 style, per mm).
     Returns the summary.
     """
-    from flapshell.mesh import clamped_nodes, wing_mesh
-    from flapshell.plots import plot_gradient_maps
-    from flapshell.sensitivity import FUNCTIONS, evaluate
-    from flapshell.sensitivity.adjoint import check_gradient_config
-
-    enable_x64()
+    setup()
     functions = tuple(functions)
     bad = [f for f in functions if f not in FUNCTIONS]
     if bad:
@@ -334,10 +265,11 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
         raise ConfigError(f"check_fd = {check_fd} must be >= 0")
     check_gradient_config(cfg)
     mesh = wing_mesh(cfg.wing)
-    h = np.full(mesh.n_elements, cfg.material.thickness) if thickness is None else np.asarray(thickness, float)
+    thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
+                 else np.asarray(thickness, float))
     bar = _progress(cfg.time.n_steps, progress, "adjoint")
     cb = None if bar is None else (lambda stage, i: bar.update(1))
-    ev = evaluate(cfg, h, functions=functions, progress=cb)
+    ev = evaluate(cfg, thickness, functions=functions, progress=cb)
     if bar is not None:
         bar.close()
     rep = ev.report
@@ -362,8 +294,8 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
         checks = []
         for k in range(check_fd):
             d = 1e-4 * rng.standard_normal(mesh.n_elements)
-            vp = evaluate(cfg, h + fd_step * d, functions=()).values
-            vm = evaluate(cfg, h - fd_step * d, functions=()).values
+            vp = evaluate(cfg, thickness + fd_step * d, functions=()).values
+            vm = evaluate(cfg, thickness - fd_step * d, functions=()).values
             row = {"direction": k, "seed": seed, "step": fd_step}
             for f in functions:
                 adj = float(ev.gradients[f] @ d)
@@ -388,6 +320,6 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
                                {"mass": ev.gradients["mass"] * 1e-3}, tmp / "gradient_maps.png",
                                clamped=clamped_nodes(mesh, cfg.case),
                                title=f"Design gradients, case {cfg.case}, thickness "
-                                     f"{h.min() * 1e3:.3g}-{h.max() * 1e3:.3g} mm")
+                                     f"{thickness.min() * 1e3:.3g}-{thickness.max() * 1e3:.3g} mm")
     summary["gradients"] = ev.gradients
     return summary

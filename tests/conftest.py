@@ -1,5 +1,5 @@
-"""Test-session set-up: JAX in float64 (the package's entry points do the same)."""
+"""Test-session set-up: the package's process set-up (float64 JAX, the compile cache)."""
 
-import flapshell
+from flapshell.runtime import setup
 
-flapshell.enable_x64()
+setup()

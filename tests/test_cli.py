@@ -2,9 +2,11 @@
 
 import json
 
+import meshio
 import pytest
 
-from flapshell.cli import main
+from flapshell.cli import main, make_parser
+from flapshell.verification import aero, suite
 
 
 def test_simulate_rigid_cli(tmp_path, capsys):
@@ -75,8 +77,6 @@ def test_simulate_flexible_cli_tiny_mesh(tmp_path):
     assert s["max_von_mises_last_cycle_t_over_T"] == s["max_von_mises_t_over_T"]
     for name in ("history.csv", "force_history.png", "tip_history.png", "power_parts.png", "wing_wake.png"):
         assert (out / name).is_file()
-    import meshio
-
     wing = meshio.read(out / "vtk" / "wing_0019.vtu")
     assert wing.cells_dict["triangle"].shape == (16, 3)
     assert "pressure_jump_Pa" in wing.cell_data and "thickness_m" in wing.cell_data
@@ -88,12 +88,22 @@ def test_simulate_flexible_cli_tiny_mesh(tmp_path):
 def test_verify_command_writes_records(tmp_path, monkeypatch, capsys):
     """`flapshell verify` writes verification.json with the documented fields (aero cases only
     here, to keep the test fast) and exits 0 when every case passes."""
-    import flapshell.verification.suite as suite
-
-    monkeypatch.setattr(suite, "CAPABILITIES", ("aero",))
+    monkeypatch.setattr(suite, "CAPABILITIES", {"aero": aero})
     out = tmp_path / "v"
     rc = main(["verify", "--quick", "--out", str(out), "--quiet"])
     recs = json.loads((out / "verification.json").read_text())
     assert rc == 0 and len(recs) >= 10
     assert set(recs[0]) == {"name", "quantity", "reference", "computed", "rel_error", "tolerance", "passed", "source"}
     assert "passed, 0 failed" in capsys.readouterr().out
+
+
+def test_function_flag_takes_several_names_and_repeats(capsys):
+    """``--function CT CP`` and ``--function CT --function CP`` name the same functions; an
+    unknown name is an error naming the allowed ones."""
+    p = make_parser()
+    assert p.parse_args(["gradient", "--function", "CT", "CP"]).function == ["CT", "CP"]
+    assert p.parse_args(["gradient", "--function", "CT", "--function", "CP", "eta"]).function == [
+        "CT", "CP", "eta"]
+    with pytest.raises(SystemExit):
+        p.parse_args(["gradient", "--function", "CX"])
+    assert "invalid choice: 'CX'" in capsys.readouterr().err

@@ -34,7 +34,6 @@ strength (a reflection reverses the sense of rotation).
 from __future__ import annotations
 
 import math
-import os
 
 import jax.numpy as jnp
 import numba as nb
@@ -42,17 +41,7 @@ import numpy as np
 from numba.core import types as nbt
 from numba.extending import intrinsic
 
-# Numba's default threading layer on Linux is OpenMP (GNU libgomp), whose idle threads by
-# default spin (300000 iterations of GOMP_SPINCOUNT) after each parallel kernel before they
-# sleep. A coupled run alternates every few hundred microseconds between these kernels and
-# JAX / SuperLU work, so the spinning threads took the cores from that work, and JAX's own
-# pool slowed the next kernel. Passive waiting (idle threads sleep at once) made a forward run
-# of the paper problem 2.0x and an evaluation of C_T and its gradient 1.9x faster on the
-# 2-core development machine (docs/performance.md, "Thread wait policy";
-# benchmarks/bench_threads.py). libgomp reads the variable when it is loaded, which Numba
-# does at the first parallel kernel call (not at import), so it is set here, unless the user
-# has set it.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+from flapshell.runtime import thread_policy
 
 FOUR_PI = 4.0 * math.pi
 
@@ -264,6 +253,10 @@ def _normal_influence_kernel(points, normals, a, b, eps2, mirror, out):
 
 
 def _as_points(x, name: str) -> np.ndarray:
+    """``x`` as a C-contiguous float64 (n, 3) kernel input, or a ValueError naming it. Every
+    public kernel call passes here first, so it also sets the OpenMP wait policy
+    (:func:`flapshell.runtime.thread_policy`) before the first parallel kernel loads libgomp."""
+    thread_policy()
     x = np.ascontiguousarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != 3:
         raise ValueError(f"{name} must have shape (n, 3), got {x.shape}")

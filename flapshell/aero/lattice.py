@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -34,8 +35,6 @@ def array_namespace(*arrays):
     """
     for x in arrays:
         if type(x).__module__.startswith("jax"):
-            import jax.numpy as jnp
-
             return jnp
     return np
 

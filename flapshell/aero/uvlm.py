@@ -123,8 +123,9 @@ class Loads:
 
 
 @lru_cache(maxsize=16)
-def _incidence(nc: int, ns: int) -> np.ndarray:
-    """Read-only ring -> segment incidence matrix (a pure function of the lattice shape)."""
+def ring_incidence(nc: int, ns: int) -> np.ndarray:
+    """Read-only (n_seg, nc ns) ring -> segment incidence matrix of an nc x ns lattice, cached
+    (:func:`~flapshell.aero.lattice.incidence_matrix`; a pure function of the lattice shape)."""
     T = incidence_matrix(nc, ns)
     T.flags.writeable = False
     return T
@@ -151,7 +152,7 @@ def solve_circulation(P: np.ndarray, V: np.ndarray, wake: Wake, params: AeroPara
     colloc = geom.collocation.reshape(-1, 3)
     normals = geom.normals.reshape(-1, 3)
     a, b = lattice_segments(geom.corners)
-    C1 = segment_normal_influence(colloc, normals, a, b, params.core, params.mirror) @ _incidence(nc, ns)
+    C1 = segment_normal_influence(colloc, normals, a, b, params.core, params.mirror) @ ring_incidence(nc, ns)
     wa, wb, wg, wgrid = wake_segments(wake, geom.corners[-1])
     v_wake = segment_velocities(colloc, wa, wb, wg, params.core, params.mirror)
     v_kin = params.v_inf[None, :] - collocation_points(V).reshape(-1, 3)

@@ -19,8 +19,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from flapshell.io import read_results
+from flapshell.plots import save_figure
 
 __all__ = ["load_run", "last_cycle", "plot_convergence", "plot_thickness_maps", "plot_phase",
            "plot_tip_comparison"]
@@ -30,15 +32,12 @@ _STYLES = {"baseline": dict(color="0.2", ls="-"), "max-thrust": dict(color="tab:
 
 
 def _save(fig: Figure, path: str | Path) -> None:
-    FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=100, bbox_inches="tight", format="png")
+    save_figure(fig, path, dpi=100)
 
 
 def load_run(folder: str | Path) -> dict:
     """``{"history": columns, "steps_per_cycle": int, "chord": m, "summary": dict}`` of a
     ``flapshell simulate`` results folder."""
-    from flapshell.io import read_results
-
     res = read_results(folder)
     cfg = res["summary"]["config"]
     return {"history": res["history"], "summary": res["summary"],

@@ -34,6 +34,7 @@ import logging
 import math
 
 import numpy as np
+from scipy.optimize import nnls
 
 logger = logging.getLogger(__name__)
 
@@ -628,8 +629,6 @@ def stationarity_residual(x, df0dx, fval, dfdx, xmin, xmax, lam0=None,
         max-norm, the norm of :func:`kkt_residual`).
     lam : ndarray, shape (m,)
     """
-    from scipy.optimize import nnls
-
     x, df0dx, xmin, xmax = (np.asarray(v, dtype=float) for v in (x, df0dx, xmin, xmax))
     fval = np.atleast_1d(np.asarray(fval, dtype=float))
     dfdx = np.asarray(dfdx, dtype=float).reshape(fval.size, x.size)

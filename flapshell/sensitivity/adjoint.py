@@ -8,7 +8,8 @@ i = N-m+1..N of an N-step run) are linear in per-step quantities of the converge
 
 (q = rho U^2 c l / 2; the strain- and kinetic-energy rates of
 :func:`flapshell.coupling.coupled_histories` telescope over the cycle), eta = CT_ave / CP_ave
-by the quotient rule, and the mass 2 rho sum_e A_e h_e (both wings) in closed form.
+by the quotient rule (:mod:`~flapshell.sensitivity.evaluate`), and the mass
+2 rho sum_e A_e t_e (both wings) in closed form.
 
 * :func:`adjoint_gradients` sweeps backward over the stored steps (one sweep per linear
   objective, every step's linearization shared by all objectives): the cost does not depend on
@@ -32,22 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from flapshell import enable_x64
-from flapshell.config import Config, ConfigError, with_overrides
-from flapshell.coupling import CouplingConvergenceError
-from flapshell.mesh import wing_mesh
-from flapshell.sensitivity.timestep import (
-    AdjointConvergenceError, SolveStats, StepLinearization, StepRelations,
-)
-from flapshell.structure import solvers
+from flapshell.config import Config, ConfigError
+from flapshell.coupling import CoupledResult
+from flapshell.sensitivity.linearization import SolveStats, StepLinearization, StepQuantities, StepState
+from flapshell.sensitivity.relations import StepRelations
+from flapshell.structure.residuals import gen_alpha_parameters, motion_residual
 
-#: functions with gradients: the three linear last-cycle averages, efficiency and mass
-FUNCTIONS = ("CT", "CP", "CL", "eta", "mass")
+#: the linear objectives (last-cycle averages), one backward sweep each
 LINEAR = ("CT", "CP", "CL")
-#: The failed solves of an evaluation, each naming the time step and the residuals: the shell
-#: Newton, the coupling sub-iterations, and a gradient's step solve. The command line reports
-#: them (exit code 3) and the optimizer counts them as failed evaluations.
-SOLVE_FAILURES = (solvers.NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError)
 
 
 def check_gradient_config(cfg: Config) -> None:
@@ -59,36 +52,29 @@ def check_gradient_config(cfg: Config) -> None:
         raise ConfigError(f"time.n_cycles = {cfg.time.n_cycles}: the averages need at least one full cycle")
 
 
-def objective_weights(name: str, cfg: Config, i: int) -> dict:
-    """Weights of step i's quantities (force (3,), power, SE, KE, PD) in the linear objective ``name``."""
+def objective_weights(name: str, cfg: Config, i: int) -> StepQuantities:
+    """Weights of step i's quantities in the linear objective ``name`` (module docstring)."""
     N, m, dt = cfg.time.n_steps, cfg.time.steps_per_cycle, cfg.dt
     q = 0.5 * cfg.flow.density * cfg.flow.velocity**2 * cfg.wing.chord * cfg.wing.length
-    w = {"force": np.zeros(3), "power": 0.0, "SE": 0.0, "KE": 0.0, "PD": 0.0}
+    force, power, se_ke, pd = np.zeros(3), 0.0, 0.0, 0.0
     in_cycle = N - m < i <= N
     if name == "CT":
         if in_cycle:
-            w["force"][0] = -1.0 / (q * m)
+            force[0] = -1.0 / (q * m)
     elif name == "CL":
         if in_cycle:
-            w["force"][2] = 1.0 / (q * m)
+            force[2] = 1.0 / (q * m)
     elif name == "CP":
         qp = q * cfg.flow.velocity
         if in_cycle:
-            w["power"] = w["PD"] = 1.0 / (qp * m)
+            power = pd = 1.0 / (qp * m)
         if i == N:
-            w["SE"] = w["KE"] = 1.0 / (qp * m * dt)
+            se_ke = 1.0 / (qp * m * dt)
         elif i == N - m:
-            w["SE"] = w["KE"] = -1.0 / (qp * m * dt)
+            se_ke = -1.0 / (qp * m * dt)
     else:
         raise ValueError(f"objective {name!r} is not one of {LINEAR}")
-    return w
-
-
-def mass_and_gradient(cfg: Config, thickness: np.ndarray) -> tuple[float, np.ndarray]:
-    """Mass of both wings (kg) and its gradient (kg/m), closed form 2 rho A_e."""
-    areas = wing_mesh(cfg.wing).element_areas()
-    g = 2.0 * cfg.material.density * areas
-    return float(g @ thickness), g
+    return StepQuantities(force=force, power=power, SE=se_ke, KE=se_ke, PD=pd)
 
 
 @dataclass
@@ -115,48 +101,51 @@ class SweepReport:
 _RELATIONS: dict = {}
 
 
-def _relations(run) -> StepRelations:
-    """The run's :class:`StepRelations`, cached per mesh, material, flow, lattice and time step.
+def step_relations(run: CoupledResult) -> StepRelations:
+    """The run's :class:`~flapshell.sensitivity.relations.StepRelations`, memoized per mesh,
+    material, flow, lattice and time step (at most 8 in a process).
 
-    Its jitted products compile once per process for a given problem (a new instance would
-    compile them again: about 8 s per evaluation on the paper wing); the thickness is an
-    argument of every product, never a constant.
+    Its jitted products are traced and compiled once per process for a given problem (a new
+    instance would compile them again); the thickness is an argument of every product, never
+    a constant, so evaluations at other designs share them.
     """
     cfg = run.config
     key = (cfg.wing, cfg.material, cfg.flow, cfg.aero, cfg.solver.spectral_radius, cfg.dt, cfg.case)
     rel = _RELATIONS.get(key)
     if rel is None:
-        gp = solvers.gen_alpha_parameters(cfg.solver.spectral_radius)
-        rel = StepRelations(run.extra["model"], cfg.wing.n_chord, cfg.wing.n_span, cfg.dt, gp,
+        gp = gen_alpha_parameters(cfg.solver.spectral_radius)
+        rel = StepRelations(run.model, cfg.wing.n_chord, cfg.wing.n_span, cfg.dt, gp,
                             np.array([cfg.flow.velocity, 0.0, 0.0]), cfg.flow.density, cfg.aero.core_radius, True,
-                            run.extra["frame"].offset)
+                            run.frame.offset)
         if len(_RELATIONS) >= 8:
             _RELATIONS.pop(next(iter(_RELATIONS)))
         _RELATIONS[key] = rel
     return rel
 
 
-def _zero_state(model, nc, ns, rows):
+def _zero_state(model, nc, ns, rows) -> StepState:
     n = model.n_nodes
-    return {"u": np.zeros((n, 6)), "v": np.zeros((n, 6)), "a": np.zeros((n, 6)), "f": np.zeros((n, 3)),
-            "gamma": np.zeros((nc, ns)), "W": np.zeros((rows, ns + 1, 3)), "Gw": np.zeros((rows, ns))}
+    return StepState(u=np.zeros((n, 6)), v=np.zeros((n, 6)), a=np.zeros((n, 6)), f=np.zeros((n, 3)),
+                     gamma=np.zeros((nc, ns)), W=np.zeros((rows, ns + 1, 3)), Gw=np.zeros((rows, ns)))
 
 
-def _initial_residual(rel: StepRelations, run):
+def _initial_residual(rel: StepRelations, run: CoupledResult):
     """The t = 0 relation that fixes a_0: M a_0 + C v_0 + P(u_0) + r_frame = 0 (free DOFs)."""
-    model, frame = run.extra["model"], run.extra["frame"]
+    model, frame = run.model, run.frame
     om, omd = frame.rates(run.steps[0].t)
     s0 = run.steps[0]
 
-    def res(a0, h):
-        return solvers.motion_residual(jnp.asarray(s0.u), jnp.asarray(s0.v), a0, h, jnp.zeros_like(a0), jnp.asarray(om),
-                                       jnp.asarray(omd), rel.offset, data=model.data, triangles=model.tri_jax,
-                                       damping_alpha=model.damping_alpha)
+    def res(a0, thickness):
+        return motion_residual(jnp.asarray(s0.u), jnp.asarray(s0.v), a0, thickness, jnp.zeros_like(a0),
+                               jnp.asarray(om), jnp.asarray(omd), rel.offset, data=model.data,
+                               triangles=model.tri_jax, damping_alpha=model.damping_alpha)
     return res, s0
 
 
-def adjoint_gradients(run, functions=LINEAR, tol: float = 1e-10, progress=None) -> tuple[dict, SweepReport]:
-    """Gradients d(function)/dh (n_el,) of the linear objectives by one backward sweep each.
+def adjoint_gradients(run: CoupledResult, functions=LINEAR, tol: float = 1e-10,
+                      progress=None) -> tuple[dict, SweepReport]:
+    """Gradients d(function)/d(thickness) (n_el,) per m of the linear objectives, one backward
+    sweep each.
 
     Parameters
     ----------
@@ -168,41 +157,43 @@ def adjoint_gradients(run, functions=LINEAR, tol: float = 1e-10, progress=None) 
     cfg = run.config
     check_gradient_config(cfg)
     t0 = time.perf_counter()
-    rel = _relations(run)
-    model = run.extra["model"]
-    h = np.asarray(model.thickness, dtype=float)
+    rel = step_relations(run)
+    model = run.model
+    thickness = np.asarray(model.thickness, dtype=float)
     N, nc, ns = cfg.time.n_steps, cfg.wing.n_chord, cfg.wing.n_span
     functions = tuple(functions)
     sbar = {k: _zero_state(model, nc, ns, N) for k in functions}
-    h_bar = {k: np.zeros_like(h) for k in functions}
+    lam = {k: None for k in functions}
+    grads = {k: np.zeros_like(thickness) for k in functions}
     stats = SolveStats([], [])
     for i in range(N, 0, -1):
-        lin = StepLinearization(rel, run, i, jnp.asarray(h), cfg, tol)
+        lin = StepLinearization(rel, run, i, jnp.asarray(thickness), cfg, tol)
         for k in functions:
-            sbar[k], hb = lin.vjp(sbar[k], objective_weights(k, cfg, i), stats)
-            h_bar[k] += hb
+            sbar[k], tb, lam[k] = lin.vjp(sbar[k], objective_weights(k, cfg, i), stats, lam[k])
+            grads[k] += tb
         if progress is not None:
             progress(i)
-    # step 0: the rest state; its quantities and the initial acceleration depend on h
+    # step 0: the rest state; its quantities and the initial acceleration depend on the thickness
     res0, s0 = _initial_residual(rel, run)
-    om0 = jnp.asarray(run.extra["frame"].rates(s0.t)[0])
+    om0 = jnp.asarray(run.frame.rates(s0.t)[0])
     m_free = model.mass_matrix()
     lu = spla.splu(m_free.tocsc())
     for k in functions:
         w0 = objective_weights(k, cfg, 0)
-        _, _, hq = rel.quantities_vjp(jnp.asarray(s0.u), jnp.asarray(s0.v), jnp.asarray(h), om0,
-                                      (jnp.asarray(w0["SE"]), jnp.asarray(w0["KE"]), jnp.asarray(w0["PD"])))
-        h_bar[k] += np.asarray(hq)
-        a_bar = model.to_free(sbar[k]["a"])
+        _, _, tq = rel.quantities_vjp(jnp.asarray(s0.u), jnp.asarray(s0.v), jnp.asarray(thickness), om0,
+                                      (jnp.asarray(w0.SE), jnp.asarray(w0.KE), jnp.asarray(w0.PD)))
+        grads[k] += np.asarray(tq)
+        a_bar = model.to_free(sbar[k].a)
         if np.any(a_bar):
             lam0 = model.to_full(lu.solve(-a_bar))  # M symmetric
-            _, f = jax.vjp(res0, jnp.asarray(s0.a), jnp.asarray(h))
-            h_bar[k] += np.asarray(f(jnp.asarray(lam0))[1])
+            _, f = jax.vjp(res0, jnp.asarray(s0.a), jnp.asarray(thickness))
+            grads[k] += np.asarray(f(jnp.asarray(lam0))[1])
     report = SweepReport(time.perf_counter() - t0, stats.iterations, stats.residuals)
-    return h_bar, report
+    return grads, report
 
 
-def direct_derivatives(run, directions, functions=LINEAR, tol: float = 1e-10) -> tuple[dict, SweepReport]:
+def direct_derivatives(run: CoupledResult, directions, functions=LINEAR,
+                       tol: float = 1e-10) -> tuple[dict, SweepReport]:
     """Directional derivatives (paper's direct method, Eq. 23): one forward sweep per direction.
 
     directions : (k, n_el) thickness perturbation directions (m). Returns {function: (k,)}.
@@ -210,121 +201,35 @@ def direct_derivatives(run, directions, functions=LINEAR, tol: float = 1e-10) ->
     cfg = run.config
     check_gradient_config(cfg)
     t0 = time.perf_counter()
-    rel = _relations(run)
-    model = run.extra["model"]
-    h = np.asarray(model.thickness, dtype=float)
+    rel = step_relations(run)
+    model = run.model
+    thickness = np.asarray(model.thickness, dtype=float)
     D = np.atleast_2d(np.asarray(directions, dtype=float))
     N, nc, ns = cfg.time.n_steps, cfg.wing.n_chord, cfg.wing.n_span
     functions = tuple(functions)
     res0, s0 = _initial_residual(rel, run)
     m_lu = spla.splu(model.mass_matrix().tocsc())
-    om0 = jnp.asarray(run.extra["frame"].rates(s0.t)[0])
+    om0 = jnp.asarray(run.frame.rates(s0.t)[0])
     states, out = [], {k: np.zeros(D.shape[0]) for k in functions}
     for j, d in enumerate(D):
         st = _zero_state(model, nc, ns, 0)
-        # a_0 tangent from M a_0 + r(h) = 0
-        r_h = np.asarray(jax.jvp(lambda hh: res0(jnp.asarray(s0.a), hh), (jnp.asarray(h),), (jnp.asarray(d),))[1])
-        st["a"] = model.to_full(m_lu.solve(-model.to_free(r_h)))
-        q0 = jax.jvp(lambda hh: rel.quantities(jnp.asarray(s0.u), jnp.asarray(s0.v), hh, om0), (jnp.asarray(h),),
-                     (jnp.asarray(d),))[1]
+        # a_0 tangent from M a_0 + r(thickness) = 0
+        r_t = np.asarray(jax.jvp(lambda tt: res0(jnp.asarray(s0.a), tt), (jnp.asarray(thickness),),
+                                 (jnp.asarray(d),))[1])
+        st = st._replace(a=model.to_full(m_lu.solve(-model.to_free(r_t))))
+        q0 = jax.jvp(lambda tt: rel.quantities(jnp.asarray(s0.u), jnp.asarray(s0.v), tt, om0),
+                     (jnp.asarray(thickness),), (jnp.asarray(d),))[1]
         for k in functions:
             w = objective_weights(k, cfg, 0)
-            out[k][j] += w["SE"] * float(q0[0]) + w["KE"] * float(q0[1]) + w["PD"] * float(q0[2])
+            out[k][j] += w.SE * float(q0[0]) + w.KE * float(q0[1]) + w.PD * float(q0[2])
         states.append(st)
     stats = SolveStats([], [])
     for i in range(1, N + 1):
-        lin = StepLinearization(rel, run, i, jnp.asarray(h), cfg, tol)
+        lin = StepLinearization(rel, run, i, jnp.asarray(thickness), cfg, tol)
         for j, d in enumerate(D):
             states[j], q = lin.jvp(states[j], d, stats)
             for k in functions:
                 w = objective_weights(k, cfg, i)
-                out[k][j] += (float(w["force"] @ q["force"]) + w["power"] * q["power"] + w["SE"] * q["SE"]
-                              + w["KE"] * q["KE"] + w["PD"] * q["PD"])
+                out[k][j] += (float(w.force @ q.force) + w.power * q.power + w.SE * q.SE
+                              + w.KE * q.KE + w.PD * q.PD)
     return out, SweepReport(time.perf_counter() - t0, stats.iterations, stats.residuals)
-
-
-@dataclass
-class Evaluation:
-    """Function values and design gradients of one design (what the optimizer consumes).
-
-    values : {"CT", "CP", "CL", "eta", "mass"} -> float (last-cycle averages, paper Eq. 27;
-        mass in kg, both wings). gradients : {name: (n_el,)} derivative with respect to each
-        element thickness (per m) for the requested functions. summary : the forward run's
-        summary (as :func:`flapshell.runs.run_flexible`). forward_time, adjoint_time : s.
-    report : the adjoint sweep's :class:`SweepReport`. run : the forward CoupledResult.
-    warm_start : the forward run's :class:`~flapshell.coupling.WarmStart` (its trajectory, the
-        starting points of a run at a nearby design).
-    """
-
-    values: dict
-    gradients: dict
-    summary: dict
-    forward_time: float
-    adjoint_time: float
-    report: SweepReport
-    run: object = None
-    warm_start: object = None
-
-
-def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=("CT", "CP", "eta", "mass"),
-             progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None) -> Evaluation:
-    """Forward run of ``thickness`` and the adjoint gradients of ``functions``.
-
-    Parameters
-    ----------
-    cfg : run configuration (``force_method`` must be "pressure").
-    thickness : (n_el,) m, or None for the uniform ``cfg.material.thickness``.
-    case : clamped-boundary case (default ``cfg.case``).
-    functions : any of ``FUNCTIONS``; "eta" needs the CT and CP sweeps, "mass" none.
-    progress : optional callable(stage: str, i: int) for progress reports.
-    tol : relative tolerance of the per-step linear solves of the adjoint.
-    keep_run : keep the forward CoupledResult in ``Evaluation.run``.
-    warm_start : optional :class:`~flapshell.coupling.WarmStart` of a nearby design (e.g. the
-        previous optimization iterate's ``Evaluation.warm_start``): the forward run's starting
-        points (:func:`~flapshell.coupling.simulate_coupled`); the values and gradients are
-        those of a cold run to the solver tolerances.
-
-    Raises
-    ------
-    ConfigError for unsupported settings or bad thickness (before any work);
-    NewtonConvergenceError / CouplingConvergenceError when the forward run fails.
-    """
-    from flapshell.coupling import coupled_histories, simulate_coupled
-    from flapshell.runs import coefficient_summary, von_mises_summary
-
-    enable_x64()
-    functions = tuple(functions)
-    bad = [f for f in functions if f not in FUNCTIONS]
-    if bad:
-        raise ConfigError(f"functions {bad} are not among {FUNCTIONS}")
-    if case is not None:
-        cfg = with_overrides(cfg, case=case)
-    check_gradient_config(cfg)
-    mesh = wing_mesh(cfg.wing)
-    h = np.full(mesh.n_elements, cfg.material.thickness) if thickness is None else np.asarray(thickness, float)
-    if h.shape != (mesh.n_elements,) or not np.all(np.isfinite(h)) or np.any(h <= 0):
-        raise ConfigError(f"thickness must be {mesh.n_elements} positive finite values (m), got shape {h.shape}")
-    t0 = time.perf_counter()
-    run = simulate_coupled(cfg, thickness=h, warm_start=warm_start)
-    t_fwd = time.perf_counter() - t0
-    hist = coupled_histories(run)
-    summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
-    mass, g_mass = mass_and_gradient(cfg, h)
-    values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
-              "mass": mass}
-    summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
-               "n_steps": cfg.time.n_steps}
-    need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
-    grads: dict = {}
-    report = SweepReport(0.0)
-    if need:
-        cb = (lambda i: progress("adjoint", i)) if progress is not None else None
-        grads, report = adjoint_gradients(run, need, tol=tol, progress=cb)
-    if "eta" in functions:
-        ct, cp = values["CT"], values["CP"]
-        grads["eta"] = (grads["CT"] * cp - ct * grads["CP"]) / cp**2
-    if "mass" in functions:
-        grads["mass"] = g_mass
-    grads = {k: grads[k] for k in functions}
-    return Evaluation(values, grads, summary, t_fwd, report.wall_time, report, run if keep_run else None,
-                      run.warm_start())

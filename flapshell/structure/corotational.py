@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from flapshell.structure import elements as el
 
@@ -94,8 +95,6 @@ def canonical_rotation_vector(psi, threshold=1.5 * 3.141592653589793):
     radius pi). Used between static load steps only: it changes psi discontinuously, which a
     time integrator must not see.
     """
-    import numpy as np
-
     psi = np.asarray(psi, dtype=float)
     n = np.linalg.norm(psi, axis=-1, keepdims=True)
     scale = np.where(n > threshold, 1.0 - 2.0 * np.pi / np.where(n > 0, n, 1.0), 1.0)

@@ -11,12 +11,17 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from flapshell.structure import outputs, solvers
+from flapshell import kinematics
+from flapshell.mesh import clamped_nodes, wing_mesh
+from flapshell.runtime import setup
+from flapshell.structure import outputs
+from flapshell.structure.dynamics import simulate
 from flapshell.structure.model import ShellMaterial, ShellModel, node_dofs
+from flapshell.structure.newton import NewtonSettings
 from flapshell.structure.rotating import flapping_frame
 
 log = logging.getLogger(__name__)
@@ -31,8 +36,6 @@ def wing_model(config, case: int | None = None, thickness=None) -> ShellModel:
     case : boundary-condition case 1..4 (default ``config.case``).
     thickness : None (uniform ``config.material.thickness``) or (n_el,) m per element.
     """
-    from flapshell.mesh import clamped_nodes, wing_mesh
-
     case = config.case if case is None else case
     if isinstance(case, bool) or case not in (1, 2, 3, 4):
         raise ValueError(f"case = {case!r} must be one of 1, 2, 3, 4")
@@ -53,6 +56,7 @@ class InVacuoResult:
     newton_iterations : (n,) per step. strain_energy, kinetic_total, kinetic_rigid,
     kinetic_deformational : (n+1,) J. von_mises_peak : (n_el,) Pa, max over time and surfaces.
     von_mises_max : Pa, with its time von_mises_time (s). wall_time : s (solve only).
+    case : the clamped-boundary case; chord : m; period : s, of the flapping.
     """
 
     t: np.ndarray
@@ -74,7 +78,7 @@ class InVacuoResult:
     factor_time: float
     case: int
     chord: float
-    extra: dict = field(default_factory=dict)
+    period: float
 
     @property
     def peak_tip_w(self) -> float:
@@ -89,7 +93,7 @@ class InVacuoResult:
             "n_steps": int(self.t.size - 1),
             "peak_tip_w_m": self.peak_tip_w,
             "peak_tip_w_chords": self.peak_tip_w / self.chord,
-            "peak_tip_w_time_over_T": float(self.t[k] / self.extra.get("period", 1.0)),
+            "peak_tip_w_time_over_T": float(self.t[k] / self.period),
             "min_tip_u_m": float(self.tip[:, 0].min()),
             "peak_tip_theta_x_rad": float(np.max(np.abs(self.tip[:, 3]))),
             "peak_tip_theta_y_rad": float(np.max(np.abs(self.tip[:, 4]))),
@@ -114,23 +118,18 @@ def simulate_in_vacuo(config, case: int | None = None, thickness=None) -> InVacu
     -------
     :class:`InVacuoResult`.
     """
-    from flapshell import enable_x64
-    from flapshell import kinematics as kin
-
-    enable_x64()
+    setup()
     case = config.case if case is None else case
     model = wing_model(config, case, thickness)
     frame = flapping_frame(config.kinematics, config.wing.root_offset)
     dt, n_steps = config.dt, config.time.n_steps
     t0 = time.perf_counter()
-    res = solvers.simulate(model, n_steps, dt, spectral_radius=config.solver.spectral_radius, frame=frame,
-                           tol=config.solver.newton_tol, max_iter=config.solver.max_newton_iter,
-                           predictor="constant")  # robust start (see solvers.gen_alpha_step)
+    newton = NewtonSettings(tol=config.solver.newton_tol, max_iter=config.solver.max_newton_iter)
+    res = simulate(model, n_steps, dt, spectral_radius=config.solver.spectral_radius, frame=frame,
+                   newton=newton, predictor="constant")  # robust start (dynamics.gen_alpha_step)
     wall = time.perf_counter() - t0
     log.info("in-vacuo case %d: %d steps in %.2f s, mean %.2f Newton iterations", case, n_steps, wall,
              float(np.mean(res.newton_iterations)))
-    from flapshell.mesh import wing_mesh
-
     tip = wing_mesh(config.wing).trailing_edge_tip_node  # the node of paper Fig. 5
     m_full = model.mass_matrix_full()
     se, kt, kr, kd = [], [], [], []
@@ -143,9 +142,9 @@ def simulate_in_vacuo(config, case: int | None = None, thickness=None) -> InVacu
         kd.append(ke["deformational"])
     vm_el, vm_max, k_vm = outputs.peak_von_mises(model, res.u)
     return InVacuoResult(
-        t=res.t, beta=np.asarray(kin.beta(res.t, config.kinematics)), u=res.u, v=res.v, tip_node=tip,
+        t=res.t, beta=np.asarray(kinematics.beta(res.t, config.kinematics)), u=res.u, v=res.v, tip_node=tip,
         tip=res.u[:, tip, :], newton_iterations=res.newton_iterations, strain_energy=np.array(se),
         kinetic_total=np.array(kt), kinetic_rigid=np.array(kr), kinetic_deformational=np.array(kd),
         von_mises_peak=vm_el, von_mises_max=vm_max, von_mises_time=float(res.t[k_vm]), wall_time=wall,
         assembly_time=res.assembly_time, factor_time=res.factor_time, case=case, chord=config.wing.chord,
-        extra={"period": config.kinematics.period, "dt": dt})
+        period=config.kinematics.period)

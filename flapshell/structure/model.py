@@ -3,7 +3,8 @@
 The class holds parameters and precomputed, geometry-only arrays; every physical relation it
 exposes is a pure function in :mod:`~flapshell.structure.assembly`,
 :mod:`~flapshell.structure.corotational`, :mod:`~flapshell.structure.rotating` or
-:mod:`~flapshell.structure.solvers`. Thickness is a per-element input (the design variable):
+:mod:`~flapshell.structure.residuals`; the solvers take a model as their first argument
+(:mod:`~flapshell.structure.statics`, :mod:`~flapshell.structure.dynamics`). Thickness is a per-element input (the design variable):
 :meth:`ShellModel.with_thickness` returns a new model that shares the precomputed arrays.
 """
 
@@ -147,22 +148,8 @@ class ShellModel:
         rho_area = np.asarray(self.data.mt1.sum(axis=(1, 2)))  # rho A per element
         return float(np.sum(rho_area * self.thickness))
 
-    # -- convenience wrappers over the solvers ---------------------------------------------
-    def solve_static(self, load=None, **kwargs):
-        """Nonlinear static solution; see :func:`flapshell.structure.solvers.solve_static`."""
-        from flapshell.structure import solvers
-
-        return solvers.solve_static(self, load, **kwargs)
-
-    def simulate(self, n_steps: int, dt: float, **kwargs):
-        """Generalized-alpha time history; see :func:`flapshell.structure.solvers.simulate`."""
-        from flapshell.structure import solvers
-
-        return solvers.simulate(self, n_steps, dt, **kwargs)
-
 
 _internal_force_jit = jax.jit(asm.internal_force)
-# Compiled once per mesh size: eager (op-by-op) JAX took 54 ms per call, 11 s of the
-# per-step energy bookkeeping of a 200-step evaluation (docs/performance.md).
+# Compiled once per mesh size: the energy bookkeeping calls it at every step.
 _strain_energy_jit = jax.jit(lambda data, tri, d, t: jnp.sum(asm.strain_energy(data, tri, d, t)))
 _forces_tangents_jit = jax.jit(asm.element_forces_and_tangents)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from flapshell.kinematics import beta_ddot, beta_dot
 from flapshell.structure.corotational import hat
 
 
@@ -105,12 +106,10 @@ def flapping_frame(kinematics, root_offset: float) -> FrameMotion:
     kinematics : :class:`flapshell.config.KinematicsConfig`.
     root_offset : m, distance of the wing root from the flapping axis (along body y).
     """
-    from flapshell import kinematics as kin_mod
-
     def omega(t):
-        return (float(kin_mod.beta_dot(t, kinematics)), 0.0, 0.0)
+        return (float(beta_dot(t, kinematics)), 0.0, 0.0)
 
     def omega_dot(t):
-        return (float(kin_mod.beta_ddot(t, kinematics)), 0.0, 0.0)
+        return (float(beta_ddot(t, kinematics)), 0.0, 0.0)
 
     return FrameMotion(omega=omega, omega_dot=omega_dot, offset=(0.0, float(root_offset), 0.0))

@@ -7,6 +7,8 @@ import numpy as np
 
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import coupled_histories, input_power_from_reactions, simulate_coupled
+from flapshell.runs import run_rigid
+from flapshell.structure.flapping import simulate_in_vacuo
 from flapshell.verification.records import Record
 
 
@@ -40,7 +42,6 @@ def work_balance_error(cfg: Config) -> float:
 
 def zero_density_difference(spc: int = 40) -> float:
     """max |u_coupled - u_in_vacuo| / max |w| with rho_air = 0."""
-    from flapshell.structure.flapping import simulate_in_vacuo
 
     cfg = coarse_config(spc, flow={"density": 0.0}, solver={"newton_tol": 1e-10})
     r = simulate_coupled(cfg)
@@ -51,7 +52,6 @@ def zero_density_difference(spc: int = 40) -> float:
 
 def stiff_wing_vs_rigid(spc: int = 20, factor: float = 20.0) -> dict[str, float]:
     """Last-cycle CT_ave of a wing ``factor`` times thicker and of the rigid wing."""
-    from flapshell.runs import run_rigid
 
     cfg = coarse_config(spc)
     n_el = 2 * cfg.wing.n_span * cfg.wing.n_chord

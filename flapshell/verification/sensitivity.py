@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from flapshell.config import Config, with_overrides
+from flapshell.sensitivity import direct_derivatives, evaluate, mass_and_gradient
 from flapshell.verification.records import Record
 
 EPS = 1e-3
@@ -28,7 +29,6 @@ def paper_config() -> Config:
 
 def fd_check(cfg: Config, h: np.ndarray, seed: int, functions=("CT", "CP"), direct: bool = False) -> dict:
     """Adjoint, finite-difference (and optionally direct) directional derivatives along one direction."""
-    from flapshell.sensitivity import direct_derivatives, evaluate
 
     d = 1e-4 * np.random.default_rng(seed).standard_normal(h.size)
     ev = evaluate(cfg, h, functions=functions, keep_run=direct)
@@ -46,7 +46,6 @@ def fd_check(cfg: Config, h: np.ndarray, seed: int, functions=("CT", "CP"), dire
 
 
 def cases(quick: bool = True) -> list[Record]:
-    from flapshell.sensitivity import mass_and_gradient
 
     recs = []
     cfg = coarse_config()

@@ -1,4 +1,4 @@
-"""Verification cases of the corotational shell (issue 3): each returns cited Records.
+"""Verification cases of the corotational shell: each returns cited Records.
 
 ``cases(quick=True)`` runs coarse meshes and few steps (well under a minute on 2 cores);
 ``quick=False`` the converged meshes. Each function below is also called by the tests in
@@ -9,9 +9,22 @@ from __future__ import annotations
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 
+from flapshell.config import WingConfig
+from flapshell.mesh import clamped_nodes, wing_mesh
+from flapshell.runtime import setup
+from flapshell.structure import outputs
+from flapshell.structure import rotating as rot
+from flapshell.structure.corotational import rotation_matrix
+from flapshell.structure.dynamics import initial_state, simulate
+from flapshell.structure.model import ShellMaterial, ShellModel, node_dofs
+from flapshell.structure.plates import nodes_where, rectangle_mesh
+from flapshell.structure.rotating import constant_spin
+from flapshell.structure.statics import linear_static, solve_static
 from flapshell.verification.records import Record
 
 # Sze, Liu & Lo (2004), section 3.1, cantilever strip under end shear: (P/P_max, -U, W).
@@ -26,16 +39,9 @@ SZE_SOURCE = ("Sze, Liu & Lo (2004), Finite Elem. Anal. Des. 40, 1551-1569, sec.
 BEAM_EIGENVALUES = (3.5160, 22.0345, 61.697)  # clamped-free Euler-Bernoulli: (beta_n L)^2
 
 
-def _setup():
-    from flapshell import enable_x64
-
-    enable_x64()
-
-
-def _strip(lx, ly, nx, ny, thickness, e, nu, rho, clamp_axis=0, damping=0.0):
-    from flapshell.structure.model import ShellMaterial, ShellModel, node_dofs
-    from flapshell.structure.plates import nodes_where, rectangle_mesh
-
+def strip_model(lx, ly, nx, ny, thickness, e, nu, rho, clamp_axis=0, damping=0.0) -> ShellModel:
+    """A rectangular strip [0, lx] x [0, ly] of nx x ny quads (two triangles each), clamped
+    along the edge where coordinate ``clamp_axis`` is 0; SI units."""
     nodes, tri = rectangle_mesh(lx, ly, nx, ny)
     root = nodes_where(nodes, clamp_axis, 0.0)
     model = ShellModel(nodes, tri, thickness, ShellMaterial(e, nu, rho), node_dofs(root), damping_alpha=damping)
@@ -52,9 +58,7 @@ def patch_test_errors() -> dict:
     theta_y = -w_x; the interior DOFs are solved from K. Passing (MacNeal & Harder 1985;
     Batoz et al. 1980) means the interior node reproduces the field exactly (round-off).
     """
-    _setup()
-    from flapshell.structure.model import ShellMaterial, ShellModel
-    from flapshell.structure.plates import rectangle_mesh
+    setup()
 
     nodes, tri = rectangle_mesh(1.0, 1.0, 2, 2, diagonal="cross")
     nodes[4, :2] = (0.55, 0.38)
@@ -84,11 +88,7 @@ def rigid_rotation_force() -> float:
     Rotation vector (0.9, -1.3, 0.7) rad (|psi| = 1.73 rad) about an arbitrary point plus a
     translation; exact objectivity of the EICR kinematics (Felippa & Haugen 2005) gives zero.
     """
-    _setup()
-    from flapshell.config import WingConfig
-    from flapshell.mesh import wing_mesh
-    from flapshell.structure.corotational import rotation_matrix
-    from flapshell.structure.model import ShellMaterial, ShellModel
+    setup()
 
     mesh = wing_mesh(WingConfig(n_span=8, n_chord=4))
     model = ShellModel(mesh.nodes, mesh.triangles, 0.5e-3, ShellMaterial(40e9, 0.3, 1400.0))
@@ -108,10 +108,7 @@ def ad_tangent_fd_error(seed: int = 0) -> float:
     Random deformed state (translations ~ 1 mm, rotation vectors ~ 0.3 rad) of a coarse wing
     mesh, step h = 1e-6 (translations scaled by 1e-3). Independent check of ``jax.jacfwd``.
     """
-    _setup()
-    from flapshell.config import WingConfig
-    from flapshell.mesh import clamped_nodes, wing_mesh
-    from flapshell.structure.model import ShellMaterial, ShellModel, node_dofs
+    setup()
 
     mesh = wing_mesh(WingConfig(n_span=4, n_chord=2))
     model = ShellModel(mesh.nodes, mesh.triangles, 0.5e-3, ShellMaterial(40e9, 0.3, 1400.0),
@@ -144,12 +141,10 @@ def linear_cantilever(n_length: int, n_width: int) -> dict:
     Bending modes are picked among the lowest eigenpairs as those dominated by w and
     untwisted across the width.
     """
-    _setup()
-    from flapshell.structure import solvers
-    from flapshell.structure.plates import nodes_where
+    setup()
 
     length, b, h, e, rho = 1.0, 0.1, 0.005, 1e9, 1000.0
-    model = _strip(length, b, n_length, n_width, h, e, 0.0, rho)
+    model = strip_model(length, b, n_length, n_width, h, e, 0.0, rho)
     tip = nodes_where(model.nodes, 0, length)
     f = np.zeros((model.n_nodes, 6))
     ys = model.nodes[tip, 1]
@@ -157,7 +152,7 @@ def linear_cantilever(n_length: int, n_width: int) -> dict:
     w_edge[(ys == ys.min()) | (ys == ys.max())] *= 0.5  # consistent line-load lumping
     p = 1.0
     f[tip, 2] = p * w_edge / b
-    d = solvers.linear_static(model, f)
+    d = linear_static(model, f)
     dflex = e * h**3 / 12.0
     w_ref = p * length**3 / (3.0 * dflex * b)
     k = model.tangent_stiffness(np.zeros((model.n_nodes, 6))).toarray()
@@ -184,17 +179,16 @@ def sze_end_shear(n_length: int = 16, n_width: int = 1) -> np.ndarray:
     L = 10, b = 1, h = 0.1, E = 1.2e6, nu = 0, P_max = 4 (total, dead load, shared equally by
     the tip nodes); 20 equal load steps (the reference table's load levels).
     """
-    _setup()
-    from flapshell.structure.plates import nodes_where
+    setup()
 
-    model = _strip(10.0, 1.0, n_length, n_width, 0.1, 1.2e6, 0.0, 1.0)
+    model = strip_model(10.0, 1.0, n_length, n_width, 0.1, 1.2e6, 0.0, 1.0)
     tip = nodes_where(model.nodes, 0, 10.0)
     f = np.zeros((model.n_nodes, 6))
     ys = model.nodes[tip, 1]
     wts = np.ones(tip.size)
     wts[(ys == ys.min()) | (ys == ys.max())] = 0.5
     f[tip, 2] = 4.0 * wts / wts.sum()
-    res = model.solve_static(f, n_steps=20)
+    res = solve_static(model, f, n_steps=20)
     return np.column_stack([res.load_factors[1:], -res.displacements[1:, tip, 0].mean(axis=1),
                             res.displacements[1:, tip, 2].mean(axis=1)])
 
@@ -206,20 +200,19 @@ def sze_end_moment(n_length: int = 16, n_width: int = 1, n_steps: int = 40) -> n
     exact: -U = L - (EI/M) sin(M L/EI), W = (EI/M)(1 - cos(M L/EI)). The moment (about -y,
     so the tip rises) is conjugate to psi_y, rotations staying about a fixed axis.
     """
-    _setup()
-    from flapshell.structure.plates import nodes_where
+    setup()
 
     length, b, h, e = 12.0, 1.0, 0.1, 1.2e6
     ei = e * b * h**3 / 12.0
     m_max = 2.0 * math.pi * ei / length
-    model = _strip(length, b, n_length, n_width, h, e, 0.0, 1.0)
+    model = strip_model(length, b, n_length, n_width, h, e, 0.0, 1.0)
     tip = nodes_where(model.nodes, 0, length)
     ys = model.nodes[tip, 1]
     wts = np.ones(tip.size)
     wts[(ys == ys.min()) | (ys == ys.max())] = 0.5
     f = np.zeros((model.n_nodes, 6))
     f[tip, 4] = -m_max * wts / wts.sum()
-    res = model.solve_static(f, n_steps=n_steps)
+    res = solve_static(model, f, n_steps=n_steps)
     rows = []
     for lam, d in zip(res.load_factors[1:], res.displacements[1:]):
         mm = lam * m_max
@@ -231,7 +224,7 @@ def sze_end_moment(n_length: int = 16, n_width: int = 1, n_steps: int = 40) -> n
 # ------------------------------------------------------------------------------------------
 def _mode1_plate(n_length=8, damping=0.0):
     """Coarse cantilever strip (L = 1, b = 0.1, h = 0.005, E = 1e9, rho = 1000) and its mode 1."""
-    model = _strip(1.0, 0.1, n_length, 1, 0.005, 1e9, 0.0, 1000.0, damping=damping)
+    model = strip_model(1.0, 0.1, n_length, 1, 0.005, 1e9, 0.0, 1000.0, damping=damping)
     k = model.tangent_stiffness(np.zeros((model.n_nodes, 6))).toarray()
     m = model.mass_matrix().toarray()
     vals, vecs = sla.eigh(k, m, subset_by_index=[0, 0])
@@ -248,8 +241,7 @@ def free_decay(alpha_over_omega: float = 0.05, periods: float = 6.0, steps_per_p
     Penzien, Dynamics of Structures, ch. 12 Rayleigh damping). Measured: the slope of
     log|peak| of the tip deflection against time, rho_inf = 1 (no numerical dissipation).
     """
-    _setup()
-    from flapshell.structure import solvers
+    setup()
 
     model0, phi, omega = _mode1_plate()
     alpha = alpha_over_omega * omega
@@ -258,8 +250,8 @@ def free_decay(alpha_over_omega: float = 0.05, periods: float = 6.0, steps_per_p
     period = 2 * math.pi / omega
     dt = period / steps_per_period
     n = int(round(periods * steps_per_period))
-    st = solvers.initial_state(model, v0=1e-2 * omega * phi)
-    res = solvers.simulate(model, n, dt, spectral_radius=1.0, initial=st, predictor="constant")
+    st = initial_state(model, v0=1e-2 * omega * phi)
+    res = simulate(model, n, dt, spectral_radius=1.0, initial=st, predictor="constant")
     tip = int(np.argmax(np.abs(phi[:, 2])))
     w = res.u[:, tip, 2]
     pk_t, pk_v = [], []
@@ -282,15 +274,14 @@ def energy_drift(periods: float = 10.0, steps_per_period: int = 40, amplitude: f
     (Chung & Hulbert 1993); at larger amplitude the drift measures its nonlinear error
     (measured: 2.6 % over 4 periods at 5 % L, see docs/structure.md).
     """
-    _setup()
-    from flapshell.structure import outputs, solvers
+    setup()
 
     model, phi, omega = _mode1_plate()
     period = 2 * math.pi / omega
     dt = period / steps_per_period
     n = int(round(periods * steps_per_period))
-    st = solvers.initial_state(model, v0=amplitude * omega * phi)
-    res = solvers.simulate(model, n, dt, spectral_radius=1.0, initial=st, predictor="constant")
+    st = initial_state(model, v0=amplitude * omega * phi)
+    res = simulate(model, n, dt, spectral_radius=1.0, initial=st, predictor="constant")
     mf = model.mass_matrix_full()
     e = np.array([model.strain_energy(u) + outputs.kinetic_energies(model, u, v, mass_full=mf)["total"]
                   for u, v in zip(res.u, res.v)])
@@ -304,16 +295,15 @@ def time_convergence_order(steps_per_period=(10, 20, 40), ref_steps: int = 320) 
     against a run with ``ref_steps`` steps per period; the order is the slope of
     log(error) vs log(dt) (Chung & Hulbert 1993 prove second order).
     """
-    _setup()
-    from flapshell.structure import solvers
+    setup()
 
     model, phi, omega = _mode1_plate()
     period = 2 * math.pi / omega
     tip = int(np.argmax(np.abs(phi[:, 2])))
 
     def run(n):
-        st = solvers.initial_state(model, v0=0.05 * omega * phi)
-        r = solvers.simulate(model, n, period / n, spectral_radius=0.8, initial=st)
+        st = initial_state(model, v0=0.05 * omega * phi)
+        r = simulate(model, n, period / n, spectral_radius=0.8, initial=st)
         return r.u[-1, tip, 2]
 
     ref = run(ref_steps)
@@ -332,13 +322,11 @@ def spinning_bar(n_span: int = 16) -> dict:
     u = r0 cos(k y) + C sin(k y) - (r0 + y), C = (1 + r0 k sin(kL)) / (k cos(kL)),
     k^2 = rho Omega^2 / E (e.g. Meirovitch, Analytical Methods in Vibrations, sec. 5.4).
     """
-    _setup()
-    from flapshell.structure.plates import nodes_where
-    from flapshell.structure.rotating import constant_spin
+    setup()
 
     length, r0, omega, e, rho = 1.0, 0.5, 30.0, 1e9, 1000.0
-    model = _strip(0.05, length, 1, n_span, 0.01, e, 0.0, rho, clamp_axis=1)
-    res = model.solve_static(None, n_steps=1, frame=constant_spin((omega, 0, 0), (0, r0, 0)))
+    model = strip_model(0.05, length, 1, n_span, 0.01, e, 0.0, rho, clamp_axis=1)
+    res = solve_static(model, None, n_steps=1, frame=constant_spin((omega, 0, 0), (0, r0, 0)))
     tip = nodes_where(model.nodes, 1, length)
     k = math.sqrt(rho * omega**2 / e)
     c = (1.0 + r0 * k * math.sin(k * length)) / (k * math.cos(k * length))
@@ -378,18 +366,14 @@ def rotating_cantilever_frequency(omega_bar: float = 2.0, n_span: int = 16) -> d
     (K_T + K_spin) phi = omega^2 M phi (Coriolis coupling with the stiff axial motion left
     out, as in the reference); reference: :func:`rotating_beam_ritz` with s = 1.
     """
-    _setup()
-    from flapshell.structure.rotating import constant_spin
-    import jax.numpy as jnp
-    import jax
-    from flapshell.structure import rotating as rot
+    setup()
 
     length, b, h, e, rho = 1.0, 0.05, 0.005, 1e9, 1000.0
     dflex = e * h**3 / 12.0
     omega = omega_bar / (length**2 * math.sqrt(rho * h / dflex))
-    model = _strip(b, length, 1, n_span, h, e, 0.0, rho, clamp_axis=1)
+    model = strip_model(b, length, 1, n_span, h, e, 0.0, rho, clamp_axis=1)
     frame = constant_spin((omega, 0, 0))
-    res = model.solve_static(None, n_steps=1, frame=frame)
+    res = solve_static(model, None, n_steps=1, frame=frame)
     d = res.displacements[-1]
     kt = model.tangent_stiffness(d)
     mt = model.data.mt1 * jnp.asarray(model.thickness)[:, None, None]

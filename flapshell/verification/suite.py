@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import logging
 import time
 from pathlib import Path
 
-from flapshell import enable_x64
 from flapshell.io import results_folder
+from flapshell.runtime import setup
+from flapshell.verification import aero, coupling, sensitivity, structure
 from flapshell.verification.records import Record, records_table
 
 log = logging.getLogger(__name__)
 
-# Modules of flapshell.verification that provide ``cases(quick: bool) -> list[Record]``.
-CAPABILITIES = ("aero", "structure", "coupling", "sensitivity")
+#: The modules that provide ``cases(quick: bool) -> list[Record]``, by capability.
+CAPABILITIES = {"aero": aero, "structure": structure, "coupling": coupling, "sensitivity": sensitivity}
 
 
 def run_suite(quick: bool = True, out: Path | None = None, progress=None) -> list[Record]:
@@ -23,11 +23,10 @@ def run_suite(quick: bool = True, out: Path | None = None, progress=None) -> lis
 
     ``progress``, if given, is called with one line of text per capability (the CLI prints it).
     """
-    enable_x64()
+    setup()
     records: list[Record] = []
     timings: dict[str, float] = {}
-    for name in CAPABILITIES:
-        mod = importlib.import_module(f"flapshell.verification.{name}")
+    for name, mod in CAPABILITIES.items():
         t0 = time.perf_counter()
         recs = mod.cases(quick=quick)
         timings[name] = time.perf_counter() - t0

@@ -27,6 +27,7 @@ import numpy as np
 from flapshell.config import Config
 from flapshell.io import results_folder, write_history, write_summary
 from flapshell.mesh import wing_mesh
+from flapshell.structure.newton import NewtonConvergenceError
 
 K = 0.2
 E = 0.05
@@ -96,7 +97,6 @@ class FakePhysics:
 
     def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
                  progress=None):
-        from flapshell.structure.solvers import NewtonConvergenceError
 
         self.calls += 1
         self.requested.append(tuple(functions))
@@ -133,7 +133,7 @@ class FakePhysics:
                 "tip_w_m": 0.01 * np.max(x) * np.sin(ph), "tip_ry_rad": 0.01 * np.cos(ph)}
         summary = {"kind": "flexible", "case": cfg.case, "CT_ave": ct, "CP_ave": cp,
                    "eta": ct / cp, "mass_kg": mass_kg(cfg, x), "max_von_mises_Pa": von_mises(x),
-                   "config": cfg.to_dict()}
+                   "max_von_mises_last_cycle_Pa": 0.5 * von_mises(x), "config": cfg.to_dict()}
         with results_folder(out) as tmp:
             write_summary(tmp, summary)
             write_history(tmp, hist)

@@ -1,4 +1,4 @@
-"""The ``optimize`` and ``reproduce`` subcommands (flapshell.optimize.commands) on the fake physics.
+"""The ``optimize`` and ``reproduce`` subcommands (flapshell.cli.optimize) on the fake physics.
 
 The parser is built here with ``add_parsers`` (as flapshell.cli does) so that the fake
 evaluator and forward runner can be injected.
@@ -10,7 +10,8 @@ import json
 import pytest
 
 from fake_physics import FakePhysics
-from flapshell.optimize.commands import add_parsers
+from flapshell.cli.optimize import add_parsers
+from flapshell.structure.newton import NewtonConvergenceError
 
 
 def run(argv, fp):
@@ -122,7 +123,6 @@ def test_bad_config_is_exit_2_before_any_work(tmp_path, capsys):
 
 
 def test_failed_solves_are_exit_3(tmp_path, coarse, capsys):
-    from flapshell.structure.solvers import NewtonConvergenceError
 
     fp = FakePhysics(fail_calls={1})
     rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse,

@@ -1,4 +1,5 @@
-"""Tests of the MMA driver (flapshell.optimize.driver): checkpoints, resume, failures, inputs."""
+"""Tests of the MMA driver (flapshell.optimize.driver) and its checkpoint
+(flapshell.optimize.checkpoint, .settings): resume, failures, inputs."""
 
 from dataclasses import replace
 import json
@@ -7,10 +8,9 @@ import logging
 import numpy as np
 import pytest
 
-from flapshell.optimize.driver import (
-    EvaluationFailed, OptimizationFailed, RunSettings, load_iteration, read_history, run_mma,
-    settings_changes, stored_settings,
-)
+from flapshell.optimize.checkpoint import FORMAT, design_key, iteration_files, load_iteration, prune, read_history
+from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed, run_mma
+from flapshell.optimize.settings import RunSettings, settings_changes, stored_settings
 from flapshell.optimize.mma import MMASettings, MMAState, mma_update
 from mma_problems import (
     BEAM_BOUNDS, BEAM_F_STAR, BEAM_X0, TOY_BOUNDS, TOY_F_STAR, TOY_X0, TOY_X_STAR, beam,
@@ -44,13 +44,15 @@ def test_run_writes_every_iteration(tmp_path):
     hist = read_history(tmp_path)
     np.testing.assert_array_equal(hist["iteration"], np.arange(res.iterations))
     assert list(hist) == ["iteration", "objective", "constraint_1", "max_violation", "kkt",
-                          "rel_change", "step", "move", "n_failed"]
+                          "stationarity", "rel_change", "step", "move", "n_failed", "x_sha1"]
     files = sorted(p.name for p in (tmp_path / "iterations").iterdir())
     assert files == [f"iter_{k:04d}.npz" for k in range(res.iterations)]
     for k in range(res.iterations):
         rec = load_iteration(tmp_path, k)
         f0, g, fv, J = beam(rec["x"])
         assert float(rec["f0"]) == f0 and hist["objective"][k] == f0
+        assert hist["stationarity"][k] == float(rec["stationarity"])
+        assert hist["x_sha1"][k] == design_key(rec["x"])
         np.testing.assert_array_equal(rec["df0dx"], g)
         np.testing.assert_array_equal(rec["dfdx"], J)
         np.testing.assert_array_equal(rec["fval"], fv)
@@ -121,7 +123,7 @@ def test_settings_change_at_a_resume_is_recorded_and_applies_from_there(tmp_path
     new = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0, asymin=1e-3, asyincr=1.1),
                       max_iter=10)
     run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(old, max_iter=4), tmp_path / "run")
-    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize"):
         run_mma(toy, TOY_X0, *TOY_BOUNDS, new, tmp_path / "run", resume=True,
                 change_settings=True)
     assert any("settings changed from iteration 4 on: mma.asyincr 1.2 -> 1.1, "
@@ -169,7 +171,7 @@ def test_a_finished_run_continues_only_if_the_changed_settings_reject_its_stop(t
         seen.append(x.copy())
         return toy(x)
 
-    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize"):
         same = run_mma(counted, TOY_X0, *TOY_BOUNDS, replace(loose, mma=replace(loose.mma,
                        asymin=1e-3)), tmp_path, resume=True, change_settings=True)
     assert seen == [] and same.iterations == n and settings_changes(tmp_path) == []
@@ -177,7 +179,7 @@ def test_a_finished_run_continues_only_if_the_changed_settings_reject_its_stop(t
                for r in caplog.records)
     caplog.clear()
     strict = replace(loose, mma=replace(loose.mma, f_tol=0.0))
-    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize"):
         res = run_mma(counted, TOY_X0, *TOY_BOUNDS, strict, tmp_path, resume=True,
                       change_settings=True)
     assert any(f"iteration {n - 1} met the stopping rule of the stored settings" in
@@ -218,7 +220,7 @@ def test_failed_evaluation_steps_back_and_shrinks_move(tmp_path, caplog):
         return toy(x)
 
     settings = RunSettings(max_iter=30)
-    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize"):
         res = run_mma(flaky, TOY_X0, *TOY_BOUNDS, settings, tmp_path)
     warnings = [r for r in caplog.records if "evaluation failed" in r.getMessage()]
     assert len(warnings) == 2
@@ -276,7 +278,7 @@ def test_move_adapt_shrinks_after_a_worse_feasible_objective(tmp_path, caplog):
     run_mma(bumped, TOY_X0, *TOY_BOUNDS, RunSettings(mma=mma, max_iter=6), tmp_path / "plain")
     assert set(read_history(tmp_path / "plain")["move"]) == {0.5}
     calls["n"] = 0
-    with caplog.at_level(logging.INFO, logger="flapshell.optimize.driver"):
+    with caplog.at_level(logging.INFO, logger="flapshell.optimize"):
         run_mma(bumped, TOY_X0, *TOY_BOUNDS, RunSettings(mma=mma, max_iter=6, move_adapt=True),
                 tmp_path / "adapt")
     hist = read_history(tmp_path / "adapt")
@@ -314,29 +316,53 @@ def test_move_adapt_tol_ignores_a_worsening_below_it(tmp_path):
     assert moves[0.9] == [0.5] * 6
 
 
-def test_resume_of_a_checkpoint_older_than_move_regrow(tmp_path, caplog):
-    """A settings.json in the flat format of the driver before settings changes, without
-    move_regrow (written before it existed), resumes with the requested value and a warning;
-    any other difference is still refused."""
+def test_a_checkpoint_of_another_format_is_refused(tmp_path):
+    """A settings.json without this code's checkpoint format (an older one) is refused with a
+    message naming the file and the format, before anything runs."""
     run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
     path = tmp_path / "settings.json"
     stored = json.loads(path.read_text())
-    old = {"xmin": stored["xmin"], "xmax": stored["xmax"], **stored["segments"][0]}
-    del old["from_iteration"], old["move_regrow"]
-    path.write_text(json.dumps(old))
-    with pytest.raises(ValueError, match="settings move_shrink differ"):
-        run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5, move_shrink=0.25), tmp_path,
-                resume=True)
-    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.driver"):
-        res = run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5), tmp_path, resume=True)
-    assert res.iterations == 5
-    assert any("predates the driver settings move_regrow" in r.getMessage()
-               and "iterations from 3 on use move_regrow = 2.0" in r.getMessage()
-               for r in caplog.records)
-    assert settings_changes(tmp_path) == [
-        {"from_iteration": 3, "changed": {"move_regrow": [None, 2.0]}}]
-    assert json.loads(path.read_text())["segments"][-1]["move_regrow"] == 2.0
+    assert stored["format"] == FORMAT
+    del stored["format"]
+    path.write_text(json.dumps(stored))
+    with pytest.raises(ValueError, match=rf"settings.json is a checkpoint of format None; this "
+                                         rf"flapshell reads format {FORMAT} only"):
+        run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=5), tmp_path, resume=True)
+    assert len(read_history(tmp_path)["iteration"]) == 3
 
+
+def test_a_pruned_checkpoint_resumes_bit_for_bit(tmp_path):
+    """With all but the last two iteration files removed (checkpoint.prune), a resume computes
+    what the full checkpoint does: the history and the later iteration files are equal."""
+    settings = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=10)
+    ref = tmp_path / "ref"
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, ref)
+    run_dir = tmp_path / "run"
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(settings, max_iter=6), run_dir)
+    removed = prune(run_dir)
+    assert [k for k, _ in iteration_files(run_dir)] == [4, 5] and len(removed) == 4
+    with pytest.raises(ValueError, match="keep = 1"):
+        prune(run_dir, keep=1)
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, run_dir, resume=True)
+    assert (run_dir / "history.csv").read_text() == (ref / "history.csv").read_text()
+    _checkpoints_equal(ref, run_dir, range(4, 10))
+
+
+def test_a_history_one_row_short_is_completed_from_the_last_iteration(tmp_path):
+    """An interruption between an iteration file and its history row: the resume takes the
+    row from the file, and the run continues as an uninterrupted one."""
+    settings = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=8)
+    ref = tmp_path / "ref"
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, ref)
+    run_dir = tmp_path / "run"
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(settings, max_iter=5), run_dir)
+    lines = (run_dir / "history.csv").read_text().splitlines(keepends=True)
+    (run_dir / "history.csv").write_text("".join(lines[:-1]))
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, run_dir, resume=True)
+    assert (run_dir / "history.csv").read_text() == (ref / "history.csv").read_text()
+    (run_dir / "history.csv").write_text("".join(lines[:2]))  # rows lost before the last file
+    with pytest.raises(ValueError, match="holds 1 rows before iteration 7"):
+        run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(settings, max_iter=9), run_dir, resume=True)
 
 def test_gives_up_after_consecutive_failures(tmp_path, caplog):
     calls = {"n": 0}

@@ -14,12 +14,18 @@ import pytest
 
 from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, min_power_optimum
 from flapshell.config import Config, with_overrides
-from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed, load_iteration
+from flapshell.coupling import CouplingConvergenceError
+from flapshell.io import read_thickness
+from flapshell.optimize.baseline import run_baseline
+from flapshell.optimize.case import optimize_case
+from flapshell.optimize.checkpoint import load_iteration
+from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed
+from flapshell.optimize.evaluator import MMAEvaluate, read_evaluations
 from flapshell.optimize.problems import (
-    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, MMAEvaluate, constraint_activity, describe_active,
-    get_problem, optimize_case, paper_run_settings, read_evaluations, run_baseline, uniform_mass,
+    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, constraint_activity, describe_active, get_problem,
+    paper_run_settings, uniform_mass,
 )
-from flapshell.runs import read_thickness
+from flapshell.sensitivity import AdjointConvergenceError
 
 CFG = with_overrides(Config(), wing={"n_span": 8, "n_chord": 4},
                      time={"steps_per_cycle": 20, "n_cycles": 2})
@@ -79,14 +85,12 @@ def test_scaled_functions_and_their_gradients(tmp_path, name):
 
 
 def test_solver_failures_become_evaluation_failed(tmp_path, caplog):
-    from flapshell.coupling import CouplingConvergenceError
-
     fp = FakePhysics(fail_calls={1}, nan_calls={2})
     base = _baseline(tmp_path, fp)
     log = tmp_path / "evaluations.jsonl"
     fun = MMAEvaluate(CFG, "max-thrust", base, evaluate=fp.evaluate, log_path=log)
     x = np.full(N_EL, 0.5)
-    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.problems"):
+    with caplog.at_level(logging.WARNING, logger="flapshell.optimize.evaluator"):
         with pytest.raises(EvaluationFailed, match="NewtonConvergenceError: Newton did not converge"):
             fun(x)
         with pytest.raises(EvaluationFailed, match="non-finite CT"):
@@ -100,7 +104,6 @@ def test_solver_failures_become_evaluation_failed(tmp_path, caplog):
         MMAEvaluate(CFG, "min-power", base, evaluate=coupling_fails, log_path=log)(x)
 
     def adjoint_fails(cfg, t, **kw):
-        from flapshell.sensitivity import AdjointConvergenceError
         raise AdjointConvergenceError(91, 1.11e-9, 20, 1e-10)
 
     with pytest.raises(EvaluationFailed, match="AdjointConvergenceError: adjoint/direct linear "
@@ -448,14 +451,3 @@ def test_resume_of_a_finished_run_repeats_nothing(tmp_path):
     assert (fp.calls, fp.forward_calls) == calls
     strip = lambda s: {k: v for k, v in s.items() if k != "timing"}  # noqa: E731
     assert strip(first.summary) == strip(again.summary)
-
-
-def test_missing_adjoint_is_reported_before_the_baseline(tmp_path, monkeypatch):
-    import sys
-    import types
-
-    monkeypatch.setitem(sys.modules, "flapshell.sensitivity", types.ModuleType("flapshell.sensitivity"))
-    fp = FakePhysics()
-    with pytest.raises(ImportError, match="flapshell.sensitivity.evaluate is not available"):
-        optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, forward=fp.forward)
-    assert fp.forward_calls == 0

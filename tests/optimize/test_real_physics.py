@@ -22,11 +22,12 @@ an interrupted optimization resumed in a new process, bit for bit (about 5 minut
 """
 
 import csv
-from dataclasses import replace
 import json
 import os
+import shutil
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -34,6 +35,10 @@ import pytest
 from flapshell.cli import main
 from flapshell.config import Config
 from flapshell.mesh import wing_mesh
+from flapshell.optimize.baseline import run_baseline
+from flapshell.optimize.case import optimize_case
+from flapshell.optimize.checkpoint import load_iteration
+from flapshell.optimize.evaluator import default_evaluate
 from flapshell.runs import run_flexible
 
 
@@ -106,11 +111,6 @@ def test_resume_with_warm_starts_is_bit_for_bit(tmp_path, coarse_toml, caplog):
     uninterrupted run's iterates bit for bit (the trajectory of the last completed iteration
     is read back from checkpoint/warm_start); without that file the resume warns and starts
     cold, equal to the tolerance."""
-    import shutil
-
-    from flapshell.optimize.driver import load_iteration
-    from flapshell.optimize.problems import default_evaluate, optimize_case, run_baseline
-
     cfg = Config.from_toml(coarse_toml)
 
     def forward(c, thickness, out):  # the default one without its figures
@@ -141,7 +141,7 @@ def test_resume_with_warm_starts_is_bit_for_bit(tmp_path, coarse_toml, caplog):
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"iteration {k}: {key}")
     shutil.rmtree(tmp_path / "cold" / "checkpoint" / "warm_start")
-    with caplog.at_level("WARNING", logger="flapshell.optimize.problems"):
+    with caplog.at_level("WARNING", logger="flapshell.optimize.evaluator"):
         optimize_case(cfg, 1, "max-thrust", tmp_path / "cold", resume=True, **kw)
     assert "no warm-start trajectory" in caplog.text
     a = load_iteration(tmp_path / "ref" / "checkpoint", 1)
@@ -164,7 +164,7 @@ def test_reproduce_quick_real_physics(tmp_path, capsys):
 _RESUME_CHILD = """
 import sys
 from flapshell.config import Config, with_overrides
-from flapshell.optimize.problems import optimize_case
+from flapshell.optimize.case import optimize_case
 from flapshell.optimize.reproduce import quick_config
 cfg = with_overrides(quick_config(Config()), time={"n_cycles": 1})
 optimize_case(cfg, 1, "max-thrust", sys.argv[1], max_iter=int(sys.argv[2]),

@@ -10,13 +10,13 @@ import json
 import pytest
 
 from fake_physics import FakePhysics
+from flapshell.mesh import clamped_nodes, wing_mesh
+from flapshell.optimize.paper_report import changes_note, tables_markdown
 from flapshell.optimize.problems import PAPER_TABLE_2, PAPER_TABLE_3
-from flapshell.optimize.reproduce import quick_config, reproduce, tables_markdown
+from flapshell.optimize.reproduce import quick_config, reproduce
 
 
 def test_quick_config_keeps_an_edge_clamped_in_every_case():
-    from flapshell.mesh import clamped_nodes, wing_mesh
-
     cfg = quick_config()
     mesh = wing_mesh(cfg.wing)
     assert mesh.n_elements == 64
@@ -109,25 +109,23 @@ def test_tables_markdown_without_results_shows_the_paper():
 
 
 def test_tables_name_a_changed_gradient_solver_tolerance_and_mma_settings():
-    from flapshell.optimize.reproduce import _changes_note
-
     cfg = {"solver": {"newton_tol": 1e-6}}
     first = {"from_iteration": 0, "newton_tol": 1e-8, "coupling_tol": 1e-8}  # a new run's default
     later = {"from_iteration": 75, "newton_tol": 1e-10, "coupling_tol": 1e-10}
-    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first]}) == ""
-    assert _changes_note({"config": {"solver": {"newton_tol": 1e-10}}, "gradient_solver_tolerances": [
+    assert changes_note({"config": cfg, "gradient_solver_tolerances": [first]}) == ""
+    assert changes_note({"config": {"solver": {"newton_tol": 1e-10}}, "gradient_solver_tolerances": [
         {**later, "from_iteration": 0}]}) == ""  # the config's, tighter than the default
-    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [  # the runs before 1e-8
+    assert changes_note({"config": cfg, "gradient_solver_tolerances": [  # the runs before 1e-8
         {**first, "newton_tol": 1e-6, "coupling_tol": 1e-6}]}) == (
         "; gradients at solver tol 1e-06 from iteration 0")
-    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first, later]}) == (
+    assert changes_note({"config": cfg, "gradient_solver_tolerances": [first, later]}) == (
         "; gradients at solver tol 1e-10 from iteration 75")
-    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [
+    assert changes_note({"config": cfg, "gradient_solver_tolerances": [
         {**later, "from_iteration": 0}]}) == "; gradients at solver tol 1e-10 from iteration 0"
     changes = [{"from_iteration": 128, "changed": {"mma.asymin": [0.01, 1e-3]}},
                {"from_iteration": 134, "changed": {"mma.f_tol": [1e-5, 0.0],
                                                    "mma.scaling": ["none", "initial"]}}]
-    assert _changes_note({"config": cfg, "gradient_solver_tolerances": [first, later],
+    assert changes_note({"config": cfg, "gradient_solver_tolerances": [first, later],
                             "settings_changes": changes}) == (
         "; gradients at solver tol 1e-10 from iteration 75; MMA settings mma.asymin 0.001 from "
         "iteration 128; MMA settings mma.f_tol 0, mma.scaling initial from iteration 134")

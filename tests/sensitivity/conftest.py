@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from flapshell.config import Config, with_overrides
+from flapshell.coupling import simulate_coupled
+from flapshell.sensitivity import step_relations
 
 
 def coarse_config(**solver):
@@ -20,10 +22,5 @@ def coarse_thickness(seed: int = 0) -> np.ndarray:
 
 @pytest.fixture(scope="session")
 def coarse_run():
-    from flapshell import enable_x64
-    from flapshell.coupling import simulate_coupled
-    from flapshell.sensitivity.adjoint import _relations
-
-    enable_x64()
     run = simulate_coupled(coarse_config(), thickness=coarse_thickness())
-    return {"run": run, "relations": _relations(run)}
+    return {"run": run, "relations": step_relations(run)}

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from flapshell.config import ConfigError, with_overrides
+from flapshell.mesh import wing_mesh
 from flapshell.sensitivity import (
     AdjointConvergenceError, adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient,
 )
@@ -70,8 +71,6 @@ def test_evaluate_eta_and_mass(coarse_run, gradients, direction, finite_differen
     assert ev.gradients["eta"] @ direction == pytest.approx(finite_differences["eta"], rel=1e-5)
     cfg = coarse_config()
     mass, g_mass = mass_and_gradient(cfg, coarse_thickness())
-    from flapshell.mesh import wing_mesh
-
     np.testing.assert_allclose(g_mass, 2 * cfg.material.density * wing_mesh(cfg.wing).element_areas(), rtol=1e-14)
     assert ev.values["mass"] == pytest.approx(mass, rel=1e-14)
     assert ev.gradients["mass"] @ direction == pytest.approx(finite_differences["mass"], rel=1e-8)

@@ -4,7 +4,9 @@ import json
 
 import numpy as np
 
+from flapshell import runs
 from flapshell.cli import main
+from flapshell.sensitivity import AdjointConvergenceError
 
 from .conftest import coarse_config
 
@@ -39,9 +41,6 @@ def test_gradient_command_bad_input(tmp_path, capsys):
 def test_gradient_command_reports_a_failed_step_solve_as_exit_3(tmp_path, monkeypatch, capsys):
     """An adjoint step solve that misses its tolerance is a failed solve like a Newton one: a
     one-line error naming the step and residual, exit code 3 (not a traceback)."""
-    from flapshell import runs
-    from flapshell.sensitivity import AdjointConvergenceError
-
     def fails(*args, **kw):
         raise AdjointConvergenceError(91, 1.11e-9, 20, 1e-10)
 

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flapshell.io import read_thickness
+from flapshell.sensitivity import evaluate
 from flapshell.verification.sensitivity import fd_check, paper_config
 
 
@@ -35,16 +37,13 @@ def test_gradient_at_a_thin_root_design_matches_finite_differences():
     difference (docs/optimize.md, "Gradient outliers"). Converged to 1e-10 (paper_config), the
     adjoint must match a central difference of the forward runs, +-2e-8 m on element 32, to
     1e-3 relative."""
-    from flapshell.runs import read_thickness
-    from flapshell.sensitivity import evaluate
-
     cfg = replace(paper_config(), case=2)
-    h = read_thickness(THIN_ROOT, 256)
-    assert h.min() == pytest.approx(0.3e-3, rel=1e-6)
-    ev = evaluate(cfg, h, case=2, functions=("CT",))
+    thickness = read_thickness(THIN_ROOT, 256)
+    assert thickness.min() == pytest.approx(0.3e-3, rel=1e-6)
+    ev = evaluate(cfg, thickness, case=2, functions=("CT",))
     e = np.zeros(256)
     e[32] = 2e-8
-    ct_p = evaluate(cfg, h + e, case=2, functions=()).values["CT"]
-    ct_m = evaluate(cfg, h - e, case=2, functions=()).values["CT"]
+    ct_p = evaluate(cfg, thickness + e, case=2, functions=()).values["CT"]
+    ct_m = evaluate(cfg, thickness - e, case=2, functions=()).values["CT"]
     fd = (ct_p - ct_m) / 4e-8
     assert ev.gradients["CT"][32] == pytest.approx(fd, rel=1e-3), (ev.gradients["CT"][32], fd)

@@ -1,58 +1,47 @@
-"""CLI subcommands ``flapshell optimize`` and ``flapshell reproduce``.
+"""``flapshell optimize`` and ``flapshell reproduce``: the paper's thickness optimizations.
 
-``flapshell.cli`` registers them with ``add_parsers(sub)``. Exit status: 0 on success, 2 on
-bad input (one line naming the parameter, before any work), 3 on a failed solve (the
-baseline or verification forward run diverged, or the optimizer gave up after repeated
-failed evaluations), 1 for ``reproduce`` when some optimizations failed and the others
-finished, or when the adjoint evaluator (:mod:`flapshell.sensitivity`) is not available.
+Exit status: 0 on success, 2 on bad input (one line naming the parameter, before any work), 3
+on a failed solve (the baseline or verification forward run diverged, or the optimizer gave
+up after repeated failed evaluations), 1 for ``reproduce`` when some optimizations failed and
+the others finished.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
-from flapshell.config import CASES, ConfigError
+from flapshell.cli.options import build_config, open_unit_float, positive_int, reporter
+from flapshell.config import CASES, Config, ConfigError
+from flapshell.optimize.case import optimize_case
+from flapshell.optimize.driver import OptimizationFailed
+from flapshell.optimize.mma import MMASettings
+from flapshell.optimize.problems import PROBLEMS, describe_active
+from flapshell.optimize.reproduce import reproduce
+from flapshell.sensitivity import SOLVE_FAILURES
 
-PROBLEM_NAMES = ("max-thrust", "min-power")
-
-
-def _failed_solve_types() -> tuple[type, ...]:
-    from flapshell.sensitivity import SOLVE_FAILURES
-
-    from .driver import OptimizationFailed
-
-    return SOLVE_FAILURES + (OptimizationFailed,)
-
-
-def _reporter(args: argparse.Namespace):
-    return None if args.quiet else (lambda line: print(line, flush=True))
+#: what ends an optimization with exit status 3
+FAILED_SOLVES = SOLVE_FAILURES + (OptimizationFailed,)
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
     """``flapshell optimize``: one of the paper's problems for one case."""
-    from flapshell.cli import build_config
-
-    from .problems import describe_active, optimize_case
-
     out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}"
     try:
         cfg = build_config(args)
         res = optimize_case(cfg, args.case, args.problem, out, max_iter=args.max_iter,
                             resume=args.resume, evaluate=args.evaluate_fn,
-                            progress=_reporter(args), forward=args.forward_fn,
+                            progress=reporter(args), forward=args.forward_fn,
                             solver_tol=args.gradient_solver_tol,
                             mma_overrides=dict(args.mma) if args.mma else None)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except _failed_solve_types() as exc:
+    except FAILED_SOLVES as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 3
-    except ImportError as exc:  # the adjoint evaluator is missing
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
     print(f"case {s['case']}, {s['problem']} (Eq. {s['equation']}): {s['iterations']} iterations, "
@@ -75,25 +64,18 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``flapshell reproduce``: the eight optimizations, figures and tables.md."""
-    from flapshell.config import Config
-
-    from .reproduce import reproduce
-
     try:
         cfg = Config.from_toml(args.config) if args.config else None
         s = reproduce(Path(args.out), quick=args.quick, max_iter=args.max_iter,
                       evaluate=args.evaluate_fn, forward=args.forward_fn, cfg=cfg,
-                      resume=args.resume, progress=_reporter(args),
+                      resume=args.resume, progress=reporter(args),
                       cases=tuple(args.case) if args.case else CASES)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except _failed_solve_types() as exc:
+    except FAILED_SOLVES as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 3
-    except ImportError as exc:  # the adjoint evaluator is missing
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
     failed = [k for k, v in s["runs"].items() if "failed" in v]
     for ch in s["checks"]:
         verdict = {None: "n/a", True: "agrees", False: "DIFFERS"}[ch["agrees"]]
@@ -111,10 +93,6 @@ def _mma_setting(text: str) -> tuple[str, object]:
     """argparse type of ``--mma NAME=VALUE``: a scalar field of MMASettings and a value in its
     range (checked against the defaults here, against the run's other settings before any
     solve)."""
-    import dataclasses
-
-    from .mma import MMASettings
-
     name, sep, value = text.partition("=")
     fields = {f.name: f for f in dataclasses.fields(MMASettings)}
     if not sep or name not in fields:
@@ -135,20 +113,18 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     ``evaluate``/``forward`` replace the adjoint evaluator and the forward runner (tests);
     the defaults are :func:`flapshell.sensitivity.evaluate` and ``run_flexible``.
     """
-    from flapshell.cli import _open_unit_float, _positive_int
-
     o = subparsers.add_parser(
         "optimize", help="optimize the thickness distribution (paper Eq. 28 or 29) with MMA")
     o.add_argument("--case", type=int, choices=CASES, required=True,
                    help="clamped-boundary case (paper section 5)")
-    o.add_argument("--problem", choices=PROBLEM_NAMES, required=True,
+    o.add_argument("--problem", choices=tuple(PROBLEMS), required=True,
                    help="max-thrust: Eq. (28), Table 2; min-power: Eq. (29), Table 3")
-    o.add_argument("--max-iter", type=_positive_int("--max-iter"), default=50,
+    o.add_argument("--max-iter", type=positive_int("--max-iter"), default=50,
                    help="maximum MMA iterations (default 50)")
     o.add_argument("--resume", action="store_true",
                    help="continue the optimization checkpointed in --out")
     o.add_argument("--out", help="run folder (default results/optimize/case<N>-<problem>)")
-    o.add_argument("--gradient-solver-tol", type=_open_unit_float("--gradient-solver-tol"),
+    o.add_argument("--gradient-solver-tol", type=open_unit_float("--gradient-solver-tol"),
                    metavar="TOL",
                    help="Newton and coupling tolerance of the gradient evaluations, in (0, 1) "
                         "(default: the tighter of the config's and 1e-8; on --resume, the run's; "
@@ -166,7 +142,7 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                           "its Tables 2 and 3")
     r.add_argument("--quick", action="store_true",
                    help="coarse mesh, few steps and iterations (a pipeline check, minutes)")
-    r.add_argument("--max-iter", type=_positive_int("--max-iter"),
+    r.add_argument("--max-iter", type=positive_int("--max-iter"),
                    help="MMA iterations per optimization (default 3 with --quick, else 50)")
     r.add_argument("--out", default="results/reproduce",
                    help="output folder (default results/reproduce)")

@@ -1,9 +1,15 @@
-"""Aeroelastic coupling: energy balance, zero-density limit, sub-iteration convergence."""
+"""The aeroelastic march and its steps: energy balance, zero-density limit, sub-iterations,
+Newton retries, warm starts."""
 
 import numpy as np
 import pytest
 
-from flapshell.coupling import coupled_histories, simulate_coupled
+from flapshell.coupling import coupled_histories, simulate_coupled, step
+from flapshell.mesh import wing_mesh
+from flapshell.runs import run_rigid
+from flapshell.structure import dynamics
+from flapshell.structure.flapping import simulate_in_vacuo
+from flapshell.structure.newton import NewtonConvergenceError
 from flapshell.verification.coupling import coarse_config, work_balance_error
 
 
@@ -35,8 +41,6 @@ def test_zero_air_density_equals_in_vacuo_run():
     The two drivers start Newton differently (velocity vs constant predictor), so they agree to
     the Newton tolerance: 1e-10 here. 40 steps per cycle: on this 4 x 2 mesh the in-vacuo
     Newton without aerodynamic damping failed at 20 steps per cycle before backtracking."""
-    from flapshell.structure.flapping import simulate_in_vacuo
-
     cfg = _cfg(40, flow={"density": 0.0}, solver={"newton_tol": 1e-10})
     r = simulate_coupled(cfg)
     iv = simulate_in_vacuo(cfg)
@@ -49,8 +53,6 @@ def test_zero_air_density_equals_in_vacuo_run():
 def test_stiff_wing_reproduces_rigid_wing_coefficients():
     """A wing 20 times thicker (deflection ~ 1/t^2 smaller) gives the rigid wing's lift,
     thrust and aerodynamic power within 1 % of their amplitudes."""
-    from flapshell.runs import run_rigid
-
     cfg = _cfg(20)
     n_el = 2 * cfg.wing.n_span * cfg.wing.n_chord
     r = simulate_coupled(cfg, thickness=np.full(n_el, 20 * cfg.material.thickness))
@@ -77,21 +79,19 @@ def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
     """A Newton failure from the predictor is retried from u_n, and a second failure with
     damped Newton (an update that doubles the residual norm is halved): same equations, same
     steps."""
-    from flapshell.structure import solvers
-
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10})
     ref = simulate_coupled(cfg)
-    orig = solvers.gen_alpha_step
+    orig = dynamics.gen_alpha_step
     seen = []
 
     def flaky(model, state, dt, **kw):
         if kw.get("step_index") == 3 and len(seen) < 3:
-            seen.append((kw.get("backtrack_growth", 10.0), kw.get("divergence_ratio")))
+            seen.append((kw["newton"].backtrack_growth, kw["newton"].divergence_ratio))
             if len(seen) < 3:
-                raise solvers.NewtonConvergenceError(3, 25, [1.0, 2.0])
+                raise NewtonConvergenceError(3, 25, [1.0, 2.0])
         return orig(model, state, dt, **kw)
 
-    monkeypatch.setattr(solvers, "gen_alpha_step", flaky)
+    monkeypatch.setattr(dynamics, "gen_alpha_step", flaky)
     got = simulate_coupled(cfg)
     # predictor, u_n (both abandoned early on divergence), damped (run to its limit)
     assert seen == [(10.0, 1e3), (10.0, 1e3), (2.0, None)]
@@ -100,10 +100,10 @@ def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
         assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale
 
     def always(model, state, dt, **kw):
-        raise solvers.NewtonConvergenceError(kw.get("step_index"), 25, [1.0, 2.0])
+        raise NewtonConvergenceError(kw.get("step_index"), 25, [1.0, 2.0])
 
-    monkeypatch.setattr(solvers, "gen_alpha_step", always)
-    with pytest.raises(solvers.NewtonConvergenceError,
+    monkeypatch.setattr(dynamics, "gen_alpha_step", always)
+    with pytest.raises(NewtonConvergenceError,
                        match=r"step 1 after 25 iterations \(tried: predictor, then retry from u_n, "
                              r"then damped retry from u_n\); residual norms: \[1.000e\+00, 2.000e\+00, 1"):
         simulate_coupled(cfg)
@@ -113,23 +113,20 @@ def test_loose_first_solve_converges_to_the_same_steps(monkeypatch):
     """A step's first structural solve runs to FIRST_SOLVE_TOL, the solve that precedes the
     accepted state to newton_tol; the steps equal those of fully converged first solves
     (FIRST_SOLVE_TOL = 0) to the tolerance, with fewer Newton factorizations."""
-    from flapshell import coupling
-    from flapshell.structure import solvers
-
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
-    orig = solvers.gen_alpha_step
+    orig = dynamics.gen_alpha_step
     calls = []
 
     def record(model, state, dt, **kw):
         new, rep = orig(model, state, dt, **kw)
-        calls.append((kw["step_index"], kw["tol"], rep.n_factorizations))
+        calls.append((kw["step_index"], kw["newton"].tol, rep.n_factorizations))
         return new, rep
 
-    monkeypatch.setattr(solvers, "gen_alpha_step", record)
-    first_tol = coupling.FIRST_SOLVE_TOL
+    monkeypatch.setattr(dynamics, "gen_alpha_step", record)
+    first_tol = step.FIRST_SOLVE_TOL
     loose = simulate_coupled(cfg)
     loose_calls, calls[:] = list(calls), []
-    monkeypatch.setattr(coupling, "FIRST_SOLVE_TOL", 0.0)
+    monkeypatch.setattr(step, "FIRST_SOLVE_TOL", 0.0)
     full = simulate_coupled(cfg)
     by_step = {}
     for i, tol, _ in loose_calls:
@@ -150,15 +147,12 @@ def test_warm_start_from_a_nearby_design_converges_to_the_same_steps(monkeypatch
     """A run started from the trajectory of another design (WarmStart) converges to the same
     steps as a cold run, to the tolerance, with fewer Newton factorizations; from its own
     design's trajectory it needs fewer still."""
-    from flapshell.mesh import wing_mesh
-    from flapshell.structure import solvers
-
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
     n_el = wing_mesh(cfg.wing).n_elements
     rng = np.random.default_rng(3)
     h_a = np.full(n_el, cfg.material.thickness)
     h_b = h_a * (1.0 + 0.05 * rng.uniform(-1.0, 1.0, n_el))  # a move of MMA's size
-    orig = solvers.gen_alpha_step
+    orig = dynamics.gen_alpha_step
     n_fac = [0]
 
     def count(model, state, dt, **kw):
@@ -166,7 +160,7 @@ def test_warm_start_from_a_nearby_design_converges_to_the_same_steps(monkeypatch
         n_fac[0] += rep.n_factorizations
         return new, rep
 
-    monkeypatch.setattr(solvers, "gen_alpha_step", count)
+    monkeypatch.setattr(dynamics, "gen_alpha_step", count)
 
     def run(h, warm=None):
         n_fac[0] = 0

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from flapshell.aero.lattice import lattice_segments, segment_strengths
-from flapshell.sensitivity.timestep import (
-    SolveStats, StepLinearization, lattice_segments_transpose, segment_strengths_transpose,
+from flapshell.sensitivity.linearization import (
+    SolveStats, StepLinearization, StepQuantities, StepState, lattice_segments_transpose,
+    segment_strengths_transpose,
 )
 
 
@@ -30,21 +31,21 @@ def test_lattice_transposes_dot_product():
         assert np.dot(s, sb) == pytest.approx(np.sum(g * segment_strengths_transpose(sb, m, n)), rel=1e-13)
 
 
-def _random_state(rng, model, nc, ns, rows, scale):
+def _random_state(rng, model, nc, ns, rows, scale) -> StepState:
     n = model.n_nodes
     st = {"u": rng.standard_normal((n, 6)), "v": rng.standard_normal((n, 6)), "a": rng.standard_normal((n, 6)),
           "f": rng.standard_normal((n, 3)), "gamma": rng.standard_normal((nc, ns)),
           "W": rng.standard_normal((rows, ns + 1, 3)), "Gw": rng.standard_normal((rows, ns))}
     for k in ("u", "v", "a"):
         st[k] = model.to_full(model.to_free(st[k]))
-    return {k: scale.get(k, 1.0) * v for k, v in st.items()}
+    return StepState(**{k: scale.get(k, 1.0) * v for k, v in st.items()})
 
 
 def test_step_residuals_vanish_at_converged_state(coarse_run):
     run, rel = coarse_run["run"], coarse_run["relations"]
     cfg = run.config
     for i in (1, 5, cfg.time.n_steps):
-        lin = StepLinearization(rel, run, i, run.extra["model"].thickness, cfg, 1e-10)
+        lin = StepLinearization(rel, run, i, run.model.thickness, cfg, 1e-10)
         out = rel.chain_eval(*lin.prim, lin.c)
         R_a = np.asarray(out[0])
         scale = np.max(np.abs(np.asarray(lin.c.colloc0))) / cfg.dt  # velocity scale
@@ -54,10 +55,11 @@ def test_step_residuals_vanish_at_converged_state(coarse_run):
 
 
 def test_step_vjp_is_transpose_of_jvp(coarse_run):
-    """<s_bar_i, J s_dot> + <w, q_dot> = <J^T (s_bar_i, w), (s_dot, h_dot)> on random directions."""
+    """<s_bar_i, J s_dot> + <w, q_dot> = <J^T (s_bar_i, w), (s_dot, t_dot)> on random
+    directions (t the thickness)."""
     run, rel = coarse_run["run"], coarse_run["relations"]
     cfg = run.config
-    model = run.extra["model"]
+    model = run.model
     nc, ns = cfg.wing.n_chord, cfg.wing.n_span
     rng = np.random.default_rng(7)
     for i in (1, 3, cfg.time.n_steps - 1):
@@ -65,14 +67,14 @@ def test_step_vjp_is_transpose_of_jvp(coarse_run):
         r = lin.r
         scale = {"u": 1e-3, "v": 1e-1, "a": 10.0, "f": 1e-2, "gamma": 1e-2, "W": 1e-3, "Gw": 1e-2}
         sdot = _random_state(rng, model, nc, ns, r, scale)
-        hdot = 1e-5 * rng.standard_normal(model.n_elements)
+        tdot = 1e-5 * rng.standard_normal(model.n_elements)
         sbar = _random_state(rng, model, nc, ns, r + 1, {})
-        w = {"force": rng.standard_normal(3), "power": rng.standard_normal(), "SE": rng.standard_normal(),
-             "KE": rng.standard_normal(), "PD": rng.standard_normal()}
+        w = StepQuantities(force=rng.standard_normal(3), power=rng.standard_normal(), SE=rng.standard_normal(),
+                           KE=rng.standard_normal(), PD=rng.standard_normal())
         stats = SolveStats([], [])
-        s_out, q = lin.jvp(sdot, hdot, stats)
-        prev_bar, h_bar = lin.vjp(sbar, w, stats)
-        lhs = sum(np.sum(sbar[k] * s_out[k]) for k in sbar) + float(w["force"] @ q["force"]) + sum(
-            w[k] * q[k] for k in ("power", "SE", "KE", "PD"))
-        rhs = sum(np.sum(prev_bar[k] * sdot[k]) for k in sdot) + float(h_bar @ hdot)
+        s_out, q = lin.jvp(sdot, tdot, stats)
+        prev_bar, t_bar, _ = lin.vjp(sbar, w, stats)
+        lhs = sum(np.sum(a * b) for a, b in zip(sbar, s_out)) + float(w.force @ q.force) + sum(
+            getattr(w, k) * getattr(q, k) for k in ("power", "SE", "KE", "PD"))
+        rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot)) + float(t_bar @ tdot)
         assert lhs == pytest.approx(rhs, rel=1e-8), (i, lhs, rhs)

@@ -1,0 +1,50 @@
+"""Command line: ``flapshell simulate | gradient | optimize | reproduce | verify``.
+
+Every command takes the same config object as the Python API; bad input (an unknown case,
+a config key that does not exist, a value out of range) is reported as one line naming the
+parameter, with exit status 2, before any work starts; a failed solve (Newton, the coupling,
+a gradient's step solve) is one line naming the step and the residuals, with exit status 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from flapshell import __version__
+from flapshell.cli import gradient, optimize, simulate, verify
+from flapshell.config import ConfigError
+from flapshell.runtime import setup
+from flapshell.sensitivity import SOLVE_FAILURES
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """The ``flapshell`` argument parser with every subcommand."""
+    p = argparse.ArgumentParser(prog="flapshell", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"flapshell {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    simulate.add_parser(sub)
+    gradient.add_parser(sub)
+    optimize.add_parsers(sub)
+    verify.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``flapshell`` with ``argv`` (default ``sys.argv[1:]``); the exit status."""
+    args = make_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    setup()
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except SOLVE_FAILURES as exc:  # a failed solve: the step and the residuals
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""What the subcommands share: checked argument types, the run config, progress lines."""
+
+from __future__ import annotations
+
+import argparse
+
+from flapshell.config import Config, with_overrides
+
+
+def checked(name: str, convert, kind: str, ok, requirement: str):
+    """argparse type: ``convert(text)`` (else "``name`` must be ``kind``"), then ``ok(value)``
+    (else "``name`` must ``requirement``"), each error naming the flag and the value."""
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{name} must {requirement}, got {v:g}")
+        return v
+    return parse
+
+
+def positive_int(name: str):
+    """argparse type of an integer >= 1 for flag ``name``."""
+    return checked(name, int, "an integer", lambda v: v >= 1, "be >= 1")
+
+
+def open_unit_float(name: str):
+    """argparse type of a float in (0, 1), e.g. a solver tolerance, for flag ``name``."""
+    return checked(name, float, "a number", lambda v: 0.0 < v < 1.0, "lie in (0, 1)")
+
+
+def build_config(args: argparse.Namespace) -> Config:
+    """The run config: defaults (paper Table 1), then --config FILE, then command-line flags."""
+    cfg = Config.from_toml(args.config) if args.config else Config()
+    overrides: dict = {}
+    if getattr(args, "case", None) is not None:
+        overrides["case"] = args.case
+    if getattr(args, "force_method", None):
+        overrides["aero"] = {"force_method": args.force_method}
+    time_over = {}
+    if getattr(args, "cycles", None) is not None:
+        time_over["n_cycles"] = args.cycles
+    if getattr(args, "steps_per_cycle", None) is not None:
+        time_over["steps_per_cycle"] = args.steps_per_cycle
+    if time_over:
+        overrides["time"] = time_over
+    return with_overrides(cfg, **overrides) if overrides else cfg
+
+
+def reporter(args: argparse.Namespace):
+    """A progress callback that prints one line (None with --quiet)."""
+    return None if args.quiet else (lambda line: print(line, flush=True))

@@ -1,0 +1,62 @@
+"""``flapshell simulate``: a rigid, in-vacuo or flexible run of a case into a results folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from flapshell import runs
+from flapshell.cli.options import build_config, positive_int
+from flapshell.config import CASES, FORCE_METHODS
+from flapshell.io import read_thickness
+from flapshell.mesh import wing_mesh
+
+#: summary entries printed after a run, in this order (those the run has)
+PRINTED = ("CL_ave", "CT_ave", "CP_ave", "eta", "mass_kg", "tip_w_max_m", "max_von_mises_Pa",
+           "max_von_mises_last_cycle_Pa", "sub_iterations_mean", "n_steps", "wall_time_s")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    cfg = build_config(args)
+    out = Path(args.out)
+    thickness = None
+    if args.thickness:
+        if args.rigid:
+            print("error: --thickness has no meaning with --rigid", file=sys.stderr)
+            return 2
+        try:
+            thickness = read_thickness(args.thickness, wing_mesh(cfg.wing).n_elements)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    if args.in_vacuo:
+        res = runs.run_in_vacuo(cfg, out=out, progress=not args.quiet, thickness=thickness)
+    elif args.rigid:
+        res = runs.run_rigid(cfg, out=out, progress=not args.quiet)
+    else:
+        res = runs.run_flexible(cfg, out=out, progress=not args.quiet, thickness=thickness, vtk=args.vtk)
+    for k in (k for k in PRINTED if k in res.summary):
+        v = res.summary[k]
+        print(f"{k:>14}: {v:.6g}" if isinstance(v, float) else f"{k:>14}: {v}")
+    print(f"results written to {out}")
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    """Register ``simulate`` on an argparse ``subparsers`` object."""
+    s = subparsers.add_parser("simulate", help="simulate the flapping wing (flexible by default) and write a "
+                                               "results folder")
+    mode = s.add_mutually_exclusive_group()
+    mode.add_argument("--rigid", action="store_true", help="rigid wing, aerodynamics only")
+    mode.add_argument("--in-vacuo", action="store_true", help="flexible wing, inertial loads only (no air)")
+    s.add_argument("--case", type=int, choices=CASES, help="clamped-boundary case (paper section 5)")
+    s.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
+    s.add_argument("--thickness", help="element thicknesses (m): CSV or NPY, one value per element")
+    s.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
+    s.add_argument("--cycles", type=positive_int("--cycles"), help="number of flapping cycles")
+    s.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), help="time steps per cycle")
+    s.add_argument("--vtk", action="store_true", help="also write a VTK time series of wing and wake (flexible)")
+    s.add_argument("--out", default="results/run", help="results folder (default results/run)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_simulate)

@@ -1,0 +1,69 @@
+"""Process set-up of the public drivers: float64 JAX, a machine-wide compile cache, thread policy.
+
+:func:`setup` is called by every public driver (and the command line) before any JAX or
+Numba work; importing a flapshell module changes nothing. It is idempotent and does three
+things:
+
+* switches JAX to float64: JAX computes in float32 unless told otherwise (a float64 NumPy
+  input is silently truncated);
+* points JAX's persistent compilation cache at ``<cache>/jax`` (below), so that a compiled
+  XLA executable is written once per machine and read back by every later process instead
+  of being compiled again. Every executable is cached, however short its compilation: the
+  start of a run compiles a few hundred small ones. JAX's own setting
+  (``JAX_COMPILATION_CACHE_DIR``) is left alone when the user made one;
+* sets ``OMP_WAIT_POLICY=PASSIVE`` unless the user has set it. Numba's parallel kernels run
+  on GNU OpenMP, whose idle threads otherwise spin after each kernel; a coupled run
+  alternates every few hundred microseconds between these kernels and JAX / SuperLU work,
+  which the spinning threads starve (docs/performance.md, "Thread wait policy"). libgomp
+  reads the variable when it is loaded, at the first parallel kernel call.
+
+The cache folder is ``$FLAPSHELL_CACHE_DIR`` if set (``none`` switches the cache off), else
+``$XDG_CACHE_HOME/flapshell``, else ``~/.cache/flapshell``. Numba keeps its own disk cache
+of the Biot-Savart kernels beside their source (``cache=True``). A cached executable computes
+the same bits as a freshly compiled one (tests/test_runtime.py).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import jax
+
+log = logging.getLogger(__name__)
+
+
+def cache_dir() -> Path | None:
+    """The flapshell cache folder (module docstring), or None when ``FLAPSHELL_CACHE_DIR=none``."""
+    env = os.environ.get("FLAPSHELL_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in ("", "none") else Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "flapshell"
+
+
+def thread_policy() -> None:
+    """``OMP_WAIT_POLICY=PASSIVE`` unless the user has set it (module docstring); the
+    Biot-Savart kernels call it before their first parallel run."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def setup() -> None:
+    """Float64 JAX, the persistent compilation cache and the OpenMP wait policy (module
+    docstring). Idempotent; call it before the first JAX computation of a process."""
+    thread_policy()
+    if not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    folder = cache_dir()
+    if (folder is not None and not os.environ.get("JAX_COMPILATION_CACHE_DIR")
+            and jax.config.jax_compilation_cache_dir is None):
+        try:
+            (folder / "jax").mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a read-only home: run without the cache
+            log.warning("compile cache %s is not writable (%s); compiling in every process",
+                        folder / "jax", exc)
+        else:
+            jax.config.update("jax_compilation_cache_dir", str(folder / "jax"))
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+            jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

@@ -1,0 +1,127 @@
+"""One design evaluation: the forward run and the adjoint gradients of the chosen functions.
+
+:func:`evaluate` is what the optimizer, the ``gradient`` command and the verification call:
+values of C_T, C_P, C_L (last-cycle averages, paper Eq. 27), eta = C_T / C_P and the mass, and
+their gradients with respect to every element thickness, from one forward run
+(:func:`flapshell.coupling.simulate_coupled`) and one adjoint sweep per linear function
+(:func:`~flapshell.sensitivity.adjoint.adjoint_gradients`); eta by the quotient rule, the mass
+in closed form.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flapshell.config import Config, ConfigError, with_overrides
+from flapshell.coupling import (
+    CouplingConvergenceError, coefficient_summary, coupled_histories, simulate_coupled, von_mises_summary,
+)
+from flapshell.mesh import wing_mesh
+from flapshell.runtime import setup
+from flapshell.sensitivity.adjoint import LINEAR, SweepReport, adjoint_gradients, check_gradient_config
+from flapshell.sensitivity.linearization import AdjointConvergenceError
+from flapshell.structure.newton import NewtonConvergenceError
+
+#: functions with gradients: the three linear last-cycle averages, efficiency and mass
+FUNCTIONS = ("CT", "CP", "CL", "eta", "mass")
+#: The failed solves of an evaluation, each naming the time step and the residuals: the shell
+#: Newton, the coupling sub-iterations, and a gradient's step solve. The command line reports
+#: them (exit code 3) and the optimizer counts them as failed evaluations.
+SOLVE_FAILURES = (NewtonConvergenceError, CouplingConvergenceError, AdjointConvergenceError)
+
+
+def mass_and_gradient(cfg: Config, thickness: np.ndarray) -> tuple[float, np.ndarray]:
+    """Mass of both wings (kg) and its gradient (kg/m), closed form 2 rho A_e."""
+    areas = wing_mesh(cfg.wing).element_areas()
+    g = 2.0 * cfg.material.density * areas
+    return float(g @ thickness), g
+
+
+@dataclass
+class Evaluation:
+    """Function values and design gradients of one design (what the optimizer consumes).
+
+    values : {"CT", "CP", "CL", "eta", "mass"} -> float (last-cycle averages, paper Eq. 27;
+        mass in kg, both wings). gradients : {name: (n_el,)} derivative with respect to each
+        element thickness (per m) for the requested functions. summary : the forward run's
+        summary (coefficients, peak stress, mass). forward_time, adjoint_time : s.
+    report : the adjoint sweep's :class:`SweepReport`. run : the forward CoupledResult.
+    warm_start : the forward run's :class:`~flapshell.coupling.WarmStart` (its trajectory, the
+        starting points of a run at a nearby design).
+    """
+
+    values: dict
+    gradients: dict
+    summary: dict
+    forward_time: float
+    adjoint_time: float
+    report: SweepReport
+    run: object = None
+    warm_start: object = None
+
+
+def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=("CT", "CP", "eta", "mass"),
+             progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None) -> Evaluation:
+    """Forward run of ``thickness`` and the adjoint gradients of ``functions``.
+
+    Parameters
+    ----------
+    cfg : run configuration (``force_method`` must be "pressure").
+    thickness : (n_el,) m, or None for the uniform ``cfg.material.thickness``.
+    case : clamped-boundary case (default ``cfg.case``).
+    functions : any of ``FUNCTIONS``; "eta" needs the CT and CP sweeps, "mass" none.
+    progress : optional callable(stage: str, i: int) for progress reports.
+    tol : relative tolerance of the per-step linear solves of the adjoint.
+    keep_run : keep the forward CoupledResult in ``Evaluation.run``.
+    warm_start : optional :class:`~flapshell.coupling.WarmStart` of a nearby design (e.g. the
+        previous optimization iterate's ``Evaluation.warm_start``): the forward run's starting
+        points (:func:`~flapshell.coupling.simulate_coupled`); the values and gradients are
+        those of a cold run to the solver tolerances.
+
+    Raises
+    ------
+    ConfigError for unsupported settings or bad thickness (before any work);
+    NewtonConvergenceError / CouplingConvergenceError when the forward run fails.
+    """
+    setup()
+    functions = tuple(functions)
+    bad = [f for f in functions if f not in FUNCTIONS]
+    if bad:
+        raise ConfigError(f"functions {bad} are not among {FUNCTIONS}")
+    if case is not None:
+        cfg = with_overrides(cfg, case=case)
+    check_gradient_config(cfg)
+    mesh = wing_mesh(cfg.wing)
+    thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
+                 else np.asarray(thickness, float))
+    if (thickness.shape != (mesh.n_elements,) or not np.all(np.isfinite(thickness))
+            or np.any(thickness <= 0)):
+        raise ConfigError(f"thickness must be {mesh.n_elements} positive finite values (m), "
+                          f"got shape {thickness.shape}")
+    t0 = time.perf_counter()
+    run = simulate_coupled(cfg, thickness=thickness, warm_start=warm_start)
+    t_fwd = time.perf_counter() - t0
+    hist = coupled_histories(run)
+    summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
+    mass, g_mass = mass_and_gradient(cfg, thickness)
+    values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
+              "mass": mass}
+    summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
+               "n_steps": cfg.time.n_steps}
+    need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
+    grads: dict = {}
+    report = SweepReport(0.0)
+    if need:
+        cb = (lambda i: progress("adjoint", i)) if progress is not None else None
+        grads, report = adjoint_gradients(run, need, tol=tol, progress=cb)
+    if "eta" in functions:
+        ct, cp = values["CT"], values["CP"]
+        grads["eta"] = (grads["CT"] * cp - ct * grads["CP"]) / cp**2
+    if "mass" in functions:
+        grads["mass"] = g_mass
+    grads = {k: grads[k] for k in functions}
+    return Evaluation(values, grads, summary, t_fwd, report.wall_time, report, run if keep_run else None,
+                      run.warm_start())

@@ -1,0 +1,213 @@
+"""The differentiable relations of one aeroelastic time step, in JAX.
+
+A converged step i of :func:`flapshell.coupling.simulate_coupled` maps the state after step
+i-1, s_{i-1} = (u, v, a, f, Gamma, W, Gw)_{i-1} (structure, body-frame aerodynamic load,
+circulation, wake nodes and strengths), and the element thickness to s_i through the
+unknowns y_i = (u_i, Gamma_i), which solve the two residuals of the step (paper Eqs. 4 and 1
+with the generalized-alpha relations):
+
+    R_a = n . (v_kin + v_wing(Gamma_i) + v_wake) = 0          (no penetration, nc ns rows)
+    R_s = M a_m + C v_f + P(u_f) + r_frame - (1 - alpha_f) f_i - alpha_f f_{i-1} = 0  (free DOFs)
+
+with f_i the consistent nodal load of the pressure method on the configuration u_i.
+:class:`StepRelations` writes the step's local, fixed-size relations as JAX functions: the
+same functions the forward solver evaluates (:mod:`flapshell.aero.lattice`,
+:func:`flapshell.aero.uvlm.pressure_method_loads`,
+:func:`flapshell.structure.residuals.gen_alpha_residual`, the structure kernels), so that
+JAX differentiates the one formulation. The O(N^2) Biot-Savart sums stay outside: their
+values enter as inputs and their derivatives come from the compiled kernels
+(:mod:`flapshell.aero.biot_savart`); :mod:`~flapshell.sensitivity.linearization` puts the
+two together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from flapshell.aero.lattice import (
+    collocation_points, lattice_segments, n_spanwise_segments, panel_geometry, ring_corners,
+    segment_strengths,
+)
+from flapshell.aero.uvlm import pressure_method_loads
+from flapshell.structure import assembly as asm
+from flapshell.structure.residuals import gen_alpha_residual, newmark_update
+
+
+@dataclass(frozen=True)
+class StepConstants:
+    """Per-step arrays that the local relations treat as constants (inertial frame, SI)."""
+
+    R: jnp.ndarray          # (3, 3) body -> inertial rotation at t_i
+    omega_in: jnp.ndarray   # (3,) inertial angular velocity beta_dot e_X
+    omega_body: jnp.ndarray  # (3,) body-frame angular velocity at t_i (kinetic energy)
+    colloc0: jnp.ndarray    # (nc ns, 3) converged collocation points
+    grad_v: jnp.ndarray     # (nc ns, 3, 3) d v_far / d c
+    grad_w: jnp.ndarray     # (nc ns, 3, 3) d w_far / d c (far streamwise segments)
+    om_f: jnp.ndarray       # (3,) frame rate at t_f
+    omd_f: jnp.ndarray      # (3,) frame acceleration at t_f
+
+
+jax.tree_util.register_pytree_node(
+    StepConstants,
+    lambda c: ((c.R, c.omega_in, c.omega_body, c.colloc0, c.grad_v, c.grad_w, c.om_f, c.omd_f), None),
+    lambda _, ch: StepConstants(*ch),
+)
+
+#: names of the primal inputs of :meth:`StepRelations.chain`, in order
+CHAIN_INPUTS = ("u", "gamma", "u_p", "v_p", "a_p", "gamma_p", "w0", "g0", "v_far", "w_far", "v_wing", "v_near",
+                "w_near")
+#: names of its outputs, in order
+CHAIN_OUTPUTS = ("R_a", "f", "force", "power", "corners", "v", "a")
+#: the near-field segment sets: wing rings, wake segments on the trailing edge, streamwise ones
+NEAR_SETS = ("wing", "near", "stream")
+
+
+class StepRelations:
+    """The differentiable relations of one step for a given run (jitted once per run).
+
+    The step's local relations are split where the near-field Biot-Savart sums sit, so that
+    those run in the compiled kernels with their hand-written JVP/VJP (as in the forward
+    solver) and JAX sees only panel-local work:
+
+    ``geometry(u)`` -> collocation points, ring corners;
+    ``near_sets(corners, gamma, w0, g0)`` -> segment end points and strengths of the wing
+    lattice, of the wake segments attached to the trailing edge and of the streamwise ones
+    (linear);  compiled sums -> v_wing, v_near, w_near at the collocation points;
+    ``chain(...)`` -> residual R_a, loads, force, power, corners, Newmark v and a.
+
+    Parameters
+    ----------
+    model : a :class:`~flapshell.structure.model.ShellModel` of the mesh and material (its
+        element data, triangles and damping are used; its thickness is not: every product
+        takes the thickness as an argument).
+    nc, ns : lattice shape. dt : s. gp : generalized-alpha parameters.
+    v_inf : (3,) m/s; rho : kg/m^3; core : m; mirror : bool; offset : (3,) m root offset.
+    """
+
+    def __init__(self, model, nc: int, ns: int, dt: float, gp, v_inf, rho: float, core: float,
+                 mirror: bool, offset):
+        self.model = model
+        self.nc, self.ns, self.dt, self.gp = nc, ns, float(dt), gp
+        self.v_inf = jnp.asarray(v_inf, dtype=float)
+        self.rho, self.core, self.mirror = float(rho), float(core), bool(mirror)
+        self.offset = jnp.asarray(offset, dtype=float)
+        self.X = jnp.asarray(model.nodes)
+        self.alpha = model.damping_alpha
+        self.chain_eval = jax.jit(self.chain)
+        self.chain_vjp = jax.jit(self._chain_vjp)
+        self.chain_vjp_y = jax.jit(self._chain_vjp_y)
+        self.chain_jvp = jax.jit(self._chain_jvp)
+        self.geometry_eval = jax.jit(self.geometry)
+        self.geometry_vjp = jax.jit(lambda u, c, cot: jax.vjp(lambda uu: self.geometry(uu, c), u)[1](cot)[0])
+        self.geometry_jvp = jax.jit(lambda u, c, du: jax.jvp(lambda uu: self.geometry(uu, c), (u,), (du,))[1])
+        self.near_sets_eval = jax.jit(self.near_sets)
+        self.near_sets_vjp = jax.jit(lambda prim, cot: jax.vjp(self.near_sets, *prim)[1](cot))
+        self.residual_vjp = jax.jit(self._residual_vjp)
+        self.residual_jvp = jax.jit(self._residual_jvp)
+        self.quantities_vjp = jax.jit(self._quantities_vjp)
+        self.quantities_jvp = jax.jit(self._quantities_jvp)
+
+    # -- local relations ------------------------------------------------------------------
+    def _inertial(self, u, v, c: StepConstants):
+        x = (self.X + u[:, :3] + self.offset) @ c.R.T
+        V = jnp.cross(c.omega_in, x) + v[:, :3] @ c.R.T
+        nc, ns = self.nc, self.ns
+        return x.reshape(nc + 1, ns + 1, 3), V.reshape(nc + 1, ns + 1, 3)
+
+    def geometry(self, u, c: StepConstants):
+        """Collocation points (nc ns, 3) and ring corners (nc+1, ns+1, 3) of the configuration u."""
+        P, _ = self._inertial(u, jnp.zeros_like(u), c)
+        return collocation_points(P).reshape(-1, 3), ring_corners(P)
+
+    def near_sets(self, corners, gamma, w0, g0):
+        """(a, b, g) of the three near-field segment sets (NEAR_SETS), linear in the inputs."""
+        nc, ns = self.nc, self.ns
+        a_w, b_w = lattice_segments(corners)
+        g_w = segment_strengths(gamma)
+        te = corners[-1]
+        g_ch0 = jnp.pad(g0, (1, 0)) - jnp.pad(g0, (0, 1))  # chordwise segments of wake ring 0
+        n_sp = n_spanwise_segments(nc, ns)
+        return (a_w, b_w, g_w,
+                jnp.concatenate([te[:-1], te]), jnp.concatenate([te[1:], w0]), jnp.concatenate([g0, g_ch0]),
+                jnp.concatenate([a_w[n_sp:], te]), jnp.concatenate([b_w[n_sp:], w0]),
+                jnp.concatenate([g_w[n_sp:], g_ch0]))
+
+    def chain(self, u, gamma, u_p, v_p, a_p, gamma_p, w0, g0, v_far, w_far, v_wing, v_near, w_near,
+              c: StepConstants):
+        """Panel-local relations of the step (see the class docstring); outputs CHAIN_OUTPUTS."""
+        nc, ns = self.nc, self.ns
+        am, af, beta_, gamma_ = self.gp
+        v, a = newmark_update(u, u_p, v_p, a_p, self.dt, beta_, gamma_)
+        P, Vg = self._inertial(u, v, c)
+        geom = panel_geometry(P)
+        colloc = geom.collocation.reshape(-1, 3)
+        dc = colloc - c.colloc0
+        v_far_loc = v_far + jnp.einsum("pij,pj->pi", c.grad_v, dc)
+        w_far_loc = w_far + jnp.einsum("pij,pj->pi", c.grad_w, dc)
+        v_kin = self.v_inf[None, :] - collocation_points(Vg).reshape(-1, 3)
+        normals = geom.normals.reshape(-1, 3)
+        v_wake = v_near + v_far_loc
+        R_a = jnp.sum(normals * (v_kin + v_wing + v_wake), axis=-1)
+        F_nodes, _ = pressure_method_loads(geom, gamma, gamma_p, v_kin.reshape(nc, ns, 3), v_wake.reshape(nc, ns, 3),
+                                           (w_near + w_far_loc).reshape(nc, ns, 3), self.dt, self.rho)
+        f_body = F_nodes.reshape(-1, 3) @ c.R
+        force = F_nodes.sum(axis=(0, 1))
+        power = -jnp.sum(F_nodes * Vg)
+        return R_a, f_body, force, power, geom.corners, v, a
+
+    def quantities(self, u, v, thickness, omega_body):
+        """Strain energy, kinetic energy (absolute velocity) and damping power (J, J, W) of u, v.
+
+        The same sums as :func:`flapshell.coupling.coupled_histories` (element mass matrices
+        of :func:`~flapshell.structure.assembly.element_mass_matrices`).
+        """
+        data, tri = self.model.data, self.model.tri_jax
+        se = jnp.sum(asm.strain_energy(data, tri, u, thickness))
+        me = asm.element_mass_matrices(data, thickness)
+        vt = v.at[:, :3].add(jnp.cross(omega_body, self.X + u[:, :3] + self.offset))
+        vte = vt[tri].reshape(-1, 18)
+        ve = v[tri].reshape(-1, 18)
+        ke = 0.5 * jnp.einsum("ei,eij,ej->", vte, me, vte)
+        pd = self.alpha * jnp.einsum("ei,eij,ej->", ve, me, ve)
+        return se, ke, pd
+
+    def residual(self, u, u_p, v_p, a_p, thickness, f, f_p, c: StepConstants):
+        """Structural residual (n_nodes, 6) of the step with the alpha-weighted aerodynamic load."""
+        af = self.gp[1]
+        f_ext = jnp.zeros_like(u).at[:, :3].set((1.0 - af) * f + af * f_p)
+        return gen_alpha_residual(u, u_p, v_p, a_p, thickness, f_ext, c.om_f, c.omd_f, self.offset,
+                                          data=self.model.data, triangles=self.model.tri_jax, dt=self.dt,
+                                          params=self.gp, damping_alpha=self.alpha)
+
+    # -- products (jitted in __init__) ----------------------------------------------------
+    def _chain_vjp(self, prim, c, cot):
+        _, f = jax.vjp(lambda *p: self.chain(*p, c), *prim)
+        return f(cot)
+
+    def _chain_vjp_y(self, prim, c, cot_ra, cot_f):
+        """Cotangents on (u, gamma, v_wing, v_near, w_near) for cotangents on R_a and f only."""
+        def fn(u, g, vw, vn, wn):
+            return self.chain(u, g, *prim[2:10], vw, vn, wn, c)[:2]
+        _, f = jax.vjp(fn, prim[0], prim[1], *prim[10:13])
+        return f((cot_ra, cot_f))
+
+    def _chain_jvp(self, prim, c, tan):
+        return jax.jvp(lambda *p: self.chain(*p, c), prim, tan)[1]
+
+    def _residual_vjp(self, prim, c, lam):
+        _, f = jax.vjp(lambda *p: self.residual(*p, c), *prim)
+        return f(lam)
+
+    def _residual_jvp(self, prim, c, tan):
+        return jax.jvp(lambda *p: self.residual(*p, c), prim, tan)[1]
+
+    def _quantities_vjp(self, u, v, thickness, omega_body, cot):
+        _, f = jax.vjp(lambda uu, vv, tt: self.quantities(uu, vv, tt, omega_body), u, v, thickness)
+        return f(cot)
+
+    def _quantities_jvp(self, u, v, thickness, omega_body, du, dv, dthickness):
+        return jax.jvp(lambda uu, vv, tt: self.quantities(uu, vv, tt, omega_body), (u, v, thickness),
+                       (du, dv, dthickness))[1]

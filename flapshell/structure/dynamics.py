@@ -1,0 +1,222 @@
+"""Generalized-alpha time stepping of the shell, with Newton at each step.
+
+:func:`gen_alpha_step` advances one step (the single-step API of the aeroelastic coupling),
+:func:`simulate` marches a whole history, :func:`initial_state` gives the consistent start.
+The step residual and its tangent are :mod:`~flapshell.structure.residuals`; the Newton
+controls and the factorization are :mod:`~flapshell.structure.newton`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from flapshell.structure import rotating as rot
+from flapshell.structure.newton import (
+    NewtonConvergenceError, NewtonFactor, NewtonSettings, StepReport, load_derivative, restrict,
+    stagnated,
+)
+from flapshell.structure.residuals import (
+    GenAlphaParameters, dynamic_residual, dynamic_tangents, gen_alpha_parameters, motion_residual,
+    newmark_update,
+)
+
+PREDICTORS = ("newmark", "velocity", "constant")
+
+
+@dataclass(frozen=True)
+class DynamicState:
+    """Structural state at time t: nodal arrays (n_nodes, 6) of DOFs, rates and accelerations."""
+
+    t: float
+    u: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+def _ext_at(external_force, t, d):
+    if external_force is None:
+        return np.zeros_like(d)
+    if callable(external_force):
+        return np.asarray(external_force(t, d), dtype=float)
+    return external_force
+
+
+def initial_state(model, u0=None, v0=None, t0: float = 0.0, *, frame: rot.FrameMotion | None = None,
+                  external_force=None) -> DynamicState:
+    """State at t0 with the acceleration that satisfies the equations of motion (M a0 = F - ...)."""
+    n = model.n_nodes
+    u0 = np.zeros((n, 6)) if u0 is None else np.array(u0, dtype=float)
+    v0 = np.zeros((n, 6)) if v0 is None else np.array(v0, dtype=float)
+    omega, omega_dot = (np.zeros(3), np.zeros(3)) if frame is None else frame.rates(t0)
+    offset = np.zeros(3) if frame is None else np.asarray(frame.offset, dtype=float)
+    r0 = motion_residual(jnp.asarray(u0), jnp.asarray(v0), jnp.zeros((n, 6)), jnp.asarray(model.thickness),
+                         jnp.asarray(_ext_at(external_force, t0, u0)), jnp.asarray(omega),
+                         jnp.asarray(omega_dot), jnp.asarray(offset), data=model.data,
+                         triangles=model.tri_jax, damping_alpha=model.damping_alpha)
+    rf = model.to_free(np.asarray(r0))
+    if np.linalg.norm(rf) == 0.0:
+        a0 = np.zeros((n, 6))
+    else:
+        a0 = model.to_full(spla.splu(model.mass_matrix()).solve(-rf))
+    return DynamicState(float(t0), u0, v0, a0)
+
+
+def _start(state: DynamicState, dt: float, predictor: str) -> np.ndarray:
+    """Newton's start u_{n+1} without a guess: "newmark" u + dt v + dt^2 a / 2 (fewest
+    iterations for smooth forced motion), "velocity" u + dt v, or "constant" u (the robust
+    choice at rho_inf = 1, where the barely-resolved rotary-inertia modes of a thin shell keep
+    oscillating accelerations, and for suddenly applied concentrated loads, whose initial
+    acceleration makes the Newmark predictor kinked)."""
+    if predictor == "newmark":
+        return state.u + dt * state.v + 0.5 * dt**2 * state.a
+    if predictor == "velocity":
+        return state.u + dt * state.v
+    if predictor == "constant":
+        return state.u.copy()
+    raise ValueError(f"predictor = {predictor!r} must be one of {PREDICTORS}")
+
+
+def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaParameters,
+                   frame: rot.FrameMotion | None = None, external_force=None, external_jacobian=None,
+                   newton: NewtonSettings = NewtonSettings(), u_guess=None, predictor: str = "newmark",
+                   factor: NewtonFactor | None = None, step_index=None) -> tuple[DynamicState, StepReport]:
+    """Advance one generalized-alpha step from ``state`` (the single-step API for the coupling).
+
+    Parameters
+    ----------
+    model : ShellModel. state : :class:`DynamicState` at t_n. dt : s.
+    params : :func:`~flapshell.structure.residuals.gen_alpha_parameters` output.
+    frame : body-frame motion (Euler, centrifugal, Coriolis loads) or None (inertial frame).
+    external_force : None, a constant (n_nodes, 6) array (N, N m), or a callable
+        ``external_force(t, d) -> (n_nodes, 6)`` evaluated at t_f and the configuration
+        d = u_f; pass follower loads (pressures on the deformed wing) this way.
+    external_jacobian : for a callable load, None (load independent of d), ``"auto"``
+        (dense ``jax.jacfwd`` of ``external_force``, which must then be JAX-traceable), or a
+        callable ``(t, d) -> (6 n_nodes, 6 n_nodes)`` dense or sparse dF/dd.
+    newton : :class:`~flapshell.structure.newton.NewtonSettings` of the solve.
+    u_guess : (n_nodes, 6) Newton start; default from ``predictor`` (:func:`_start`: "newmark",
+        "velocity" or "constant"; in-vacuo flapping: newmark 2.9-3.2 iterations per step,
+        constant 3.9).
+    factor : with ``newton.modified``, a factorization to start from (``StepReport.factor`` of
+        an earlier call on the same step, e.g. the previous aeroelastic sub-iteration).
+    step_index : label used in the error message.
+
+    Returns
+    -------
+    (new state at t_n + dt, :class:`~flapshell.structure.newton.StepReport`)
+
+    Raises
+    ------
+    NewtonConvergenceError
+        with the step, the iterations and the residual norm history.
+    """
+    am, af, beta, gamma = params
+    omega, omega_dot = (np.zeros(3), np.zeros(3)) if frame is None else frame.rates(state.t + (1.0 - af) * dt)
+    offset = np.zeros(3) if frame is None else np.asarray(frame.offset, dtype=float)
+    t_f = state.t + (1.0 - af) * dt
+    coef = jnp.array([am, af, beta, gamma, dt, model.damping_alpha])
+    u_n, v_n, a_n = (jnp.asarray(x) for x in (state.u, state.v, state.a))
+    u = _start(state, dt, predictor) if u_guess is None else np.array(u_guess, dtype=float)
+    u = model.to_full(model.to_free(u))
+    thickness = jnp.asarray(model.thickness)
+    res_hist, t_asm, t_fac, scale = [], 0.0, 0.0, None
+    om, omd, off = jnp.asarray(omega), jnp.asarray(omega_dot), jnp.asarray(offset)
+    args = (u_n, v_n, a_n, thickness, coef, om, omd, off)
+    lu, n_factor = (factor if newton.modified else None), 0
+    u_prev, nr_prev, n_back, it = None, None, 0, 0
+    while True:
+        r_int, u_f, part_norms = dynamic_residual(model.data, model.tri_jax, jnp.asarray(u), *args)
+        u_f = np.asarray(u_f)
+        f = _ext_at(external_force, t_f, u_f)
+        rf = model.to_free(np.asarray(r_int) - f)
+        nr = float(np.linalg.norm(rf))
+        if (u_prev is not None and n_back < newton.max_backtracks
+                and not (nr <= newton.backtrack_growth * nr_prev)):
+            u = u_prev + 0.5 * (u - u_prev)
+            n_back += 1
+            continue
+        res_hist.append(nr)
+        if not np.isfinite(nr):
+            raise NewtonConvergenceError(step_index, it, res_hist)
+        if scale is None:
+            scale = max(nr, float(np.linalg.norm(model.to_free(f))), float(np.max(part_norms)), 1e-300)
+        if nr <= max(newton.tol * scale, newton.atol) or stagnated(res_hist, scale):
+            break
+        if it == newton.max_iter:
+            raise NewtonConvergenceError(step_index, it, res_hist)
+        if newton.divergence_ratio is not None and nr > newton.divergence_ratio * res_hist[0]:
+            raise NewtonConvergenceError(step_index, it, res_hist, reason=(
+                f"diverged: residual norm {nr / res_hist[0]:.3g} times the first, above "
+                f"divergence_ratio = {newton.divergence_ratio:g}"))
+        slow = len(res_hist) > 1 and nr > newton.tangent_refresh_ratio * res_hist[-2]
+        if lu is None or not newton.modified or slow:
+            t0 = time.perf_counter()
+            kt_e = dynamic_tangents(model.data, model.tri_jax, jnp.asarray(u), *args)
+            kt = model.pattern.assemble(kt_e)
+            if callable(external_force) and external_jacobian is not None:
+                kt = kt - (1.0 - af) * restrict(model, load_derivative(external_jacobian, external_force, (t_f, u_f)))
+            t1 = time.perf_counter()
+            lu = NewtonFactor(kt)
+            t_asm += t1 - t0
+            t_fac += time.perf_counter() - t1
+            n_factor += 1
+        u_prev, nr_prev, n_back = u, nr, 0
+        u = u + model.to_full(lu.solve(-rf))
+        it += 1
+    v_next, a_next = newmark_update(u, state.u, state.v, state.a, dt, beta, gamma)
+    v_next, a_next = model.to_full(model.to_free(v_next)), model.to_full(model.to_free(a_next))
+    return DynamicState(state.t + dt, u, v_next, a_next), StepReport(it, res_hist, t_asm, t_fac, n_factor, lu)
+
+
+@dataclass
+class DynamicResult:
+    """Time history: t (n+1,), u, v, a (n+1, n_nodes, 6), Newton iterations per step (n,)."""
+
+    t: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    newton_iterations: np.ndarray
+    assembly_time: float = 0.0
+    factor_time: float = 0.0
+    n_factorizations: int = 0
+
+
+def simulate(model, n_steps: int, dt: float, *, spectral_radius: float = 0.8,
+             frame: rot.FrameMotion | None = None, external_force=None, external_jacobian=None,
+             initial: DynamicState | None = None, newton: NewtonSettings = NewtonSettings(),
+             predictor: str = "newmark", callback: Callable | None = None) -> DynamicResult:
+    """Generalized-alpha time marching of ``n_steps`` steps of ``dt`` (full-run driver).
+
+    ``callback(step, state, report)`` is called after each step. Other parameters: see
+    :func:`gen_alpha_step`. The initial state defaults to rest at t = 0 with a consistent
+    initial acceleration (:func:`initial_state`).
+    """
+    if n_steps < 1 or not (dt > 0):
+        raise ValueError(f"n_steps = {n_steps} must be >= 1 and dt = {dt} > 0 s")
+    params = gen_alpha_parameters(spectral_radius)
+    state = initial if initial is not None else initial_state(model, frame=frame, external_force=external_force)
+    ts, us, vs, as_, its = [state.t], [state.u], [state.v], [state.a], []
+    t_asm = t_fac = 0.0
+    n_fac = 0
+    for k in range(1, n_steps + 1):
+        state, rep = gen_alpha_step(model, state, dt, params=params, frame=frame, external_force=external_force,
+                                    external_jacobian=external_jacobian, newton=newton, predictor=predictor,
+                                    step_index=k)
+        ts.append(state.t)
+        us.append(state.u)
+        vs.append(state.v)
+        as_.append(state.a)
+        its.append(rep.iterations)
+        t_asm += rep.assembly_time
+        t_fac += rep.factor_time
+        n_fac += rep.n_factorizations
+        if callback is not None:
+            callback(k, state, rep)
+    return DynamicResult(np.array(ts), np.array(us), np.array(vs), np.array(as_), np.array(its), t_asm, t_fac, n_fac)

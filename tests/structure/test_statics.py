@@ -1,0 +1,69 @@
+"""Static Newton with load stepping: Sze (2004) benchmarks, follower loads, failures."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from flapshell.structure.newton import NewtonConvergenceError
+from flapshell.structure.plates import nodes_where
+from flapshell.structure.statics import solve_static
+from flapshell.verification import structure as vs
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "sze2004_cantilever_end_shear.csv"
+
+
+def test_sze_end_shear_whole_table():
+    """Sze, Liu & Lo (2004) sec. 3.1 cantilever under end shear, 16x1 mesh: the whole table.
+    Reference -U = 3.286, W = 6.698 at P_max (ABAQUS S4R; elastica 3.2894, 6.6996)."""
+    ref = np.loadtxt(DATA, delimiter=",", comments="#", skiprows=6)
+    got = vs.sze_end_shear(16, 1)
+    np.testing.assert_allclose(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 2], ref[:, 2], rtol=0.01)
+    np.testing.assert_allclose(got[2:, 1], ref[2:, 1], rtol=0.01)
+    np.testing.assert_allclose(got[:2, 1], ref[:2, 1], rtol=0.03)
+    assert got[-1, 1] == pytest.approx(3.286, rel=0.003) and got[-1, 2] == pytest.approx(6.698, rel=0.003)
+
+
+def test_sze_end_moment_rolls_into_circle():
+    """Sze et al. (2004) sec. 3.2: M_max = 2 pi EI/L rolls the strip into a full circle (exact elastica)."""
+    rows = vs.sze_end_moment(16, 1, 40)
+    for lam, mu, mu_ex, w, w_ex in rows[9::10]:
+        assert mu == pytest.approx(mu_ex, abs=0.005 * 12.0)
+        assert w == pytest.approx(w_ex, abs=0.005 * 12.0)
+    assert np.hypot(rows[-1, 1] - 12.0, rows[-1, 3]) < 1e-3 * 12.0
+
+
+def test_newton_failure_reports_step_and_history():
+    """A diverging/unconverged step raises NewtonConvergenceError naming step, iterations, residuals."""
+    model = vs.strip_model(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)  # same shapes as the Sze test: no recompilation
+    tip = nodes_where(model.nodes, 0, 10.0)
+    f = np.zeros((model.n_nodes, 6))
+    f[tip, 2] = 2.0
+    with pytest.raises(NewtonConvergenceError) as err:
+        solve_static(model, f, n_steps=1, max_iter=2)
+    assert err.value.step == 1 and err.value.iterations == 2 and len(err.value.residual_history) == 3
+    assert "load step 1" in str(err.value)
+
+
+def test_follower_load_auto_jacobian_converges_quadratically():
+    """A follower (normal-to-element-0) tip load with the jax.jacfwd load Jacobian: Newton keeps
+    quadratic convergence (the last residual ratios drop fast)."""
+    from flapshell.structure.corotational import rotation_matrix
+
+    model = vs.strip_model(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)
+    tip = nodes_where(model.nodes, 0, 10.0)
+
+    def load(lam, d):
+        d = jnp.asarray(d)
+        f = jnp.zeros((model.n_nodes, 6))
+        for i in tip:
+            nrm = rotation_matrix(d[i, 3:]) @ jnp.array([0.0, 0.0, 1.0])
+            f = f.at[i, :3].set(0.5 * nrm)
+        return f
+
+    res = solve_static(model, load, n_steps=4, load_jacobian="auto")
+    assert res.displacements[-1][tip, 2].mean() > 3.0
+    assert max(res.iterations) <= 8
