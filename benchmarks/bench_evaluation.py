@@ -3,10 +3,10 @@
 An MMA iteration costs one evaluation: the forward aeroelastic run (paper mesh, 256 elements,
 4 cycles of 50 steps) and the adjoint gradients of C_T (thrust problems) or of C_T and C_P
 (power problems), at the solver tolerances of the optimization runs
-(:data:`~flapshell.optimize.problems.GRADIENT_SOLVER_TOL` for Newton and the coupling,
-:data:`~flapshell.optimize.problems.ADJOINT_TOL` for the adjoint's linear solves). The designs are the uniform wing
-and committed iterates of ``results/paper-2026-12-15`` (thin-root thrust designs, where the structural
-Newton works hardest, and a power design). Each design is evaluated once, after a one-cycle
+(:data:`~flapshell.optimize.evaluator.GRADIENT_SOLVER_TOL` for Newton and the coupling,
+:data:`~flapshell.optimize.evaluator.ADJOINT_TOL` for the adjoint's linear solves). The designs are the
+uniform wing and iterates of paper-size runs kept in ``benchmarks/data`` (thin-root thrust designs,
+where the structural Newton works hardest, and a power design). Each design is evaluated once, after a one-cycle
 warm-up that compiles the kernels, in this one process; the record gives the forward and
 adjoint times, the Newton iterations (of the attempts that converged), the aeroelastic
 sub-iterations and the failed Newton attempts of the forward run, and
@@ -27,18 +27,21 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from _report import machine, save
+from flapshell.config import Config, with_overrides
+from flapshell.io import read_thickness
+from flapshell.optimize.evaluator import ADJOINT_TOL, GRADIENT_SOLVER_TOL
+from flapshell.runtime import setup
+from flapshell.sensitivity import evaluate
 
-ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
 
-# (name, case, checkpoint under results/paper-2026-12-15 or None for the uniform wing, iteration, functions)
+# (name, case, design file in benchmarks/data or None for the uniform wing, functions)
 DESIGNS = (
-    ("uniform case 1, C_T", 1, None, 0, ("CT",)),
-    ("case 2 thrust iterate 63, C_T", 2, "case2/max-thrust/checkpoint", 63, ("CT",)),
-    ("case 3 thrust iterate 100, C_T", 3, "case3/max-thrust/checkpoint", 100, ("CT",)),
-    ("case 1 power iterate 20, C_T and C_P", 1, "case1/min-power/checkpoint", 20, ("CT", "CP")),
+    ("uniform case 1, C_T", 1, None, ("CT",)),
+    ("case 2 thrust iterate 63, C_T", 2, "case2_max_thrust_iter063.csv", ("CT",)),
+    ("case 3 thrust iterate 100, C_T", 3, "case3_max_thrust_iter100.csv", ("CT",)),
+    ("case 1 power iterate 20, C_T and C_P", 1, "case1_min_power_iter020.csv", ("CT", "CP")),
 )
 
 
@@ -59,22 +62,16 @@ def main() -> None:
     parser.add_argument("--label", default="", help="suffix of the output file name")
     args = parser.parse_args()
 
-    import flapshell
-    from flapshell.config import Config, with_overrides
-    from flapshell.optimize.driver import load_iteration
-    from flapshell.optimize.problems import ADJOINT_TOL, GRADIENT_SOLVER_TOL
-    from flapshell.sensitivity import evaluate
-
     setup()
     counter = _FailedAttempts()
     logging.getLogger("flapshell.coupling").addHandler(counter)
     logging.getLogger("flapshell.coupling").setLevel(logging.INFO)
     tol = GRADIENT_SOLVER_TOL
     records = []
-    for name, case, ckpt, it, functions in DESIGNS:
+    for name, case, design, functions in DESIGNS:
         cfg = with_overrides(Config(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
-        x = None if ckpt is None else load_iteration(ROOT / "results" / "paper-2026-12-15" / ckpt, it)["x"] * 1e-3
+        x = None if design is None else read_thickness(DATA / design, 256)
         evaluate(with_overrides(cfg, time={"n_cycles": 1}), thickness=x, functions=functions,
                  tol=ADJOINT_TOL)
         counter.n = 0

@@ -17,16 +17,20 @@ import resource
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from flapshell.config import Config
+from flapshell.runtime import setup
+from flapshell.structure import corotational as cr
+from flapshell.structure.dynamics import simulate
+from flapshell.structure.flapping import simulate_in_vacuo, wing_model
+from flapshell.structure.rotating import flapping_frame
 
 
 def _tangent_timings(model, n_rep: int = 30) -> dict:
     """Per-call ms (min, median) of the element tangent kernels (256 elements), interleaved."""
-    import jax
-    import jax.numpy as jnp
-
-    from flapshell.structure import corotational as cr
-
     rng = np.random.default_rng(0)
     d = model.to_full(model.to_free(rng.normal(size=(model.n_nodes, 6)) * np.r_[[1e-3] * 3, [1e-1] * 3]))
     de, t, data = jnp.asarray(d)[model.tri_jax], jnp.asarray(model.thickness), model.data
@@ -49,18 +53,12 @@ def _tangent_timings(model, n_rep: int = 30) -> dict:
 
 
 def main() -> dict:
-    import flapshell
-    from flapshell.config import Config
-    from flapshell.structure import solvers
-    from flapshell.structure.flapping import simulate_in_vacuo, wing_model
-    from flapshell.structure.rotating import flapping_frame
-
     setup()
     cfg = Config()
     model = wing_model(cfg)
     frame = flapping_frame(cfg.kinematics, cfg.wing.root_offset)
     t0 = time.perf_counter()
-    solvers.simulate(model, 2, cfg.dt, frame=frame)  # JIT warm-up
+    simulate(model, 2, cfg.dt, frame=frame)  # JIT warm-up
     warm = time.perf_counter() - t0
     load0 = os.getloadavg()[0]
     res = simulate_in_vacuo(cfg)

@@ -21,6 +21,8 @@ import platform
 import subprocess
 import sys
 
+import numba
+
 from _report import save
 
 POLICIES = ("ACTIVE", "PASSIVE")
@@ -54,8 +56,6 @@ def run_policy(policy: str) -> dict:
 
 
 def main() -> None:
-    import numba
-
     load0 = os.getloadavg()[0]
     runs = {p: run_policy(p) for p in POLICIES}
     a, p = runs["ACTIVE"], runs["PASSIVE"]

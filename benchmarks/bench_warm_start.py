@@ -2,11 +2,11 @@
 
 The optimization evaluations start each step's Newton solve (and the first aerodynamic solve)
 from the trajectory of the last completed iteration (:class:`flapshell.coupling.WarmStart`,
-:class:`flapshell.optimize.problems.MMAEvaluate`). For pairs of successive iterates of the
-committed paper-size runs (``results/paper-2026-12-15``), early and late, thrust and power designs, this
-script runs design k cold (the reference) and then design k + 1 cold and warm-started from
-it, at the optimization's solver tolerance
-(:data:`~flapshell.optimize.problems.GRADIENT_SOLVER_TOL`), and records the forward wall time,
+:class:`flapshell.optimize.evaluator.MMAEvaluate`). For pairs of successive iterates of
+paper-size runs (``benchmarks/data``), early and late, thrust and power designs, this script
+runs design k cold (the reference) and then design k + 1 cold and warm-started from it, at the
+optimization's solver tolerance (:data:`~flapshell.optimize.evaluator.GRADIENT_SOLVER_TOL`),
+and records the forward wall time,
 the Newton factorizations and iterations (all attempts, failed ones included), the failed
 attempts, the aeroelastic sub-iterations and the functions C_T, C_P of both runs (the warm
 run's difference is the solver tolerance's). The adjoint does not depend on the starting
@@ -27,38 +27,40 @@ from pathlib import Path
 import numpy as np
 
 from _report import machine, save
+from flapshell.config import Config, with_overrides
+from flapshell.coupling import coefficient_summary, coupled_histories, simulate_coupled
+from flapshell.io import read_thickness
+from flapshell.optimize.evaluator import GRADIENT_SOLVER_TOL
+from flapshell.runtime import setup
+from flapshell.structure import dynamics
+from flapshell.structure.newton import NewtonConvergenceError
 
-ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
 
-# (case, checkpoint under results/paper-2026-12-15, iteration k; the pair is k -> k + 1)
+# (case, run, iteration k; the pair is k -> k + 1, designs in benchmarks/data)
 PAIRS = (
-    (2, "case2/min-power/checkpoint", 1),
-    (1, "case1/max-thrust/checkpoint", 5),
-    (1, "case1/min-power/checkpoint", 19),
-    (4, "case4/max-thrust/checkpoint", 15),
-    (2, "case2/max-thrust/checkpoint", 62),
-    (3, "case3/max-thrust/checkpoint", 99),
+    (2, "case2_min_power", 1),
+    (1, "case1_max_thrust", 5),
+    (1, "case1_min_power", 19),
+    (4, "case4_max_thrust", 15),
+    (2, "case2_max_thrust", 62),
+    (3, "case3_max_thrust", 99),
 )
 
 
-def main() -> None:
-    import flapshell
-    from flapshell import coupling
-    from flapshell.config import Config, with_overrides
-    from flapshell.coupling import coupled_histories, simulate_coupled
-    from flapshell.optimize.driver import load_iteration
-    from flapshell.optimize.problems import GRADIENT_SOLVER_TOL
-    from flapshell.runs import coefficient_summary
-    from flapshell.structure import solvers
+def _design(run: str, k: int):
+    return read_thickness(DATA / f"{run}_iter{k:03d}.csv", 256)
 
+
+def main() -> None:
     setup()
     counts = {"fac": 0, "it": 0, "failed": 0}
-    orig = solvers.gen_alpha_step
+    orig = dynamics.gen_alpha_step
 
     def counting(*args, **kw):
         try:
             new, rep = orig(*args, **kw)
-        except solvers.NewtonConvergenceError as exc:
+        except NewtonConvergenceError as exc:
             counts["failed"] += 1
             counts["it"] += exc.iterations
             raise
@@ -66,8 +68,7 @@ def main() -> None:
         counts["it"] += rep.iterations
         return new, rep
 
-    solvers.gen_alpha_step = counting  # coupling calls solvers.gen_alpha_step at run time
-    assert coupling.solvers is solvers
+    dynamics.gen_alpha_step = counting  # the coupling calls dynamics.gen_alpha_step at run time
     tol = GRADIENT_SOLVER_TOL
 
     def run(cfg, x, warm=None):
@@ -86,18 +87,17 @@ def main() -> None:
 
     records = []
     warmed_up = False
-    for case, ckpt, k in PAIRS:
+    for case, run_name, k in PAIRS:
         cfg = with_overrides(Config(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
-        x0 = load_iteration(ROOT / "results" / "paper-2026-12-15" / ckpt, k)["x"] * 1e-3
-        x1 = load_iteration(ROOT / "results" / "paper-2026-12-15" / ckpt, k + 1)["x"] * 1e-3
+        x0, x1 = _design(run_name, k), _design(run_name, k + 1)
         if not warmed_up:
             simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}), thickness=x0)
             warmed_up = True
         ref, _ = run(cfg, x0)
         _, cold = run(cfg, x1)
         _, warm = run(cfg, x1, ref.warm_start())
-        rec = {"pair": f"{ckpt.split('/checkpoint')[0]} {k} -> {k + 1}",
+        rec = {"pair": f"{run_name} {k} -> {k + 1}",
                "max_change_mm": round(float(np.abs(x1 - x0).max() * 1e3), 4),
                "mean_change_mm": round(float(np.abs(x1 - x0).mean() * 1e3), 4),
                "cold": cold, "warm": warm,

@@ -2,12 +2,12 @@
 
 The optimizer's stopping rule tests the KKT residual with the gradients of its own last
 evaluation: warm-started from the previous iterate and converged to the run's gradient solver
-tolerance (:data:`flapshell.optimize.problems.GRADIENT_SOLVER_TOL`, 1e-8). At the thin-root
-designs of case 2 those gradients can be several times off (docs/optimize.md, "Paper-size
-runs", gradient accuracy), so a converged run is not yet a verified optimum. This script evaluates each
+tolerance (:data:`flapshell.optimize.evaluator.GRADIENT_SOLVER_TOL`, 1e-8). At thin-root
+designs those gradients can be off (docs/optimize.md, "Gradient outliers"), so a converged
+run is not yet a verified optimum. This script evaluates each
 optimum of a ``reproduce`` results folder again, cold (no warm start), with the Newton and
 coupling tolerances at ``--tol`` (default 1e-10), forms the problem's scaled functions and
-gradients exactly as the optimizer does (:class:`flapshell.optimize.problems.MMAEvaluate`),
+gradients exactly as the optimizer does (:class:`flapshell.optimize.evaluator.MMAEvaluate`),
 and records
 
 - the stationarity residual with the best multipliers
@@ -33,13 +33,17 @@ from pathlib import Path
 import numpy as np
 
 from _report import machine, save
+from flapshell.config import Config
+from flapshell.optimize.baseline import run_baseline
+from flapshell.optimize.checkpoint import load_iteration, read_history
+from flapshell.optimize.evaluator import MMAEvaluate
+from flapshell.optimize.mma import stationarity_residual
+from flapshell.runtime import setup
 
 
 def _baseline(cfg, run: Path, problem: dict):
     """The optimizer's scaling: the case's stored baseline run (``caseN/baseline``, the layout of
     ``reproduce``), reused as the optimizer reuses it; it must give the checkpoint's C_T0, C_P0."""
-    from flapshell.optimize.problems import run_baseline
-
     base = run_baseline(cfg, run.parent / "baseline")
     if (base.CT, base.CP, base.mass_kg) != (problem["CT0"], problem["CP0"], problem["mass0_kg"]):
         raise SystemExit(f"{run.parent / 'baseline'} is not the baseline of {run}: "
@@ -49,11 +53,6 @@ def _baseline(cfg, run: Path, problem: dict):
 
 def check_run(run: Path, tol: float) -> dict:
     """The record of one finished optimization folder ``run`` (``caseN/<problem>``)."""
-    from flapshell.config import Config
-    from flapshell.optimize.driver import load_iteration, read_history
-    from flapshell.optimize.mma import stationarity_residual
-    from flapshell.optimize.problems import MMAEvaluate
-
     ckpt = run / "checkpoint"
     problem = json.loads((ckpt / "problem.json").read_text())
     bounds = json.loads((ckpt / "settings.json").read_text())
@@ -95,6 +94,7 @@ def main() -> None:
                     help="check only these runs (repeatable)")
     ap.add_argument("--save", default="check_optimum_kkt", help="name of the JSON record")
     args = ap.parse_args()
+    setup()
     if not 0 < args.tol < 1e-4:
         raise SystemExit(f"--tol must be in (0, 1e-4); got {args.tol}")
     runs = sorted(p.parent for p in args.results.glob("case*/*/summary.json")
