@@ -5,22 +5,25 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-slow verify bench clean
+.PHONY: run test test-slow lint verify bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	$(BIN)/python -m pip install --quiet -e ".[test,crosscheck,lint]"
 	touch $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/flapshell simulate --case 1 --out results/run
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -m slow -n auto --dist loadfile
+
+lint: $(STAMP)
+	$(BIN)/ruff check flapshell tests benchmarks cases
 
 verify: $(STAMP)
 	$(BIN)/flapshell verify --out results/verify
@@ -31,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_coupled.py
 	$(BIN)/python benchmarks/bench_biot_savart.py
 	$(BIN)/python benchmarks/bench_gradient.py
+	$(BIN)/python benchmarks/bench_startup.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -36,7 +36,6 @@ import numba as nb
 import numpy as np
 
 import flapshell
-from flapshell.runtime import setup
 from flapshell.aero.biot_savart import (
     _as_points,
     segment_normal_influence,
@@ -45,6 +44,7 @@ from flapshell.aero.biot_savart import (
     segment_velocities_jvp,
     segment_velocities_vjp,
 )
+from flapshell.runtime import setup
 
 N_POINTS, N_SEG, CORE = 128, 3200, 1e-3
 FOUR_PI = 4.0 * math.pi
@@ -168,11 +168,15 @@ def forward_before_after(repeats: int) -> dict[str, dict]:
     for i, (name, kernel, n_p, n_s, mirror) in enumerate(FORWARD_CASES):
         pts, a, b, g, nrm = _problem(n_p, n_s, seed=10 + i)
         if kernel == "velocities":
-            old = lambda: _reference_old_velocities(pts, a, b, g, CORE, mirror)  # noqa: E731
-            new = lambda: segment_velocities(pts, a, b, g, CORE, mirror)  # noqa: E731
+            old = lambda pts=pts, a=a, b=b, g=g, mirror=mirror: _reference_old_velocities(  # noqa: E731
+                pts, a, b, g, CORE, mirror)
+            new = lambda pts=pts, a=a, b=b, g=g, mirror=mirror: segment_velocities(  # noqa: E731
+                pts, a, b, g, CORE, mirror)
         else:
-            old = lambda: _reference_old_normal_influence(pts, nrm, a, b, CORE, mirror)  # noqa: E731
-            new = lambda: segment_normal_influence(pts, nrm, a, b, CORE, mirror)  # noqa: E731
+            old = lambda pts=pts, nrm=nrm, a=a, b=b, mirror=mirror: _reference_old_normal_influence(  # noqa: E731
+                pts, nrm, a, b, CORE, mirror)
+            new = lambda pts=pts, nrm=nrm, a=a, b=b, mirror=mirror: segment_normal_influence(  # noqa: E731
+                pts, nrm, a, b, CORE, mirror)
         x_old, x_new = old(), new()
         err = float(np.abs(x_new - x_old).max() / np.abs(x_old).max())
         r = timed_pair(old, new, repeats if n_p * n_s > 1000 else 20 * repeats)
@@ -191,7 +195,8 @@ def forward_before_after(repeats: int) -> dict[str, dict]:
 
 def timed_pair(forward, derivative, repeats: int) -> dict[str, float]:
     """Time ``forward`` and ``derivative`` back to back in each repeat (the same load on a
-    shared machine), after one warm-up call each (compilation / cache load)."""
+    shared machine), after one warm-up call each (compilation / cache load).
+    """
     forward()
     derivative()
     tf, td, cf, cd = [], [], [], []
@@ -245,14 +250,15 @@ def main(repeats: int = 40) -> dict:
         for mirror in (False, True):
             t = {
                 "velocities_vjp": timed_pair(
-                    lambda: segment_velocities(pts, a, b, g, CORE, mirror),
-                    lambda: segment_velocities_vjp(pts, a, b, g, CORE, mirror, v_bar), repeats),
+                    lambda mirror=mirror: segment_velocities(pts, a, b, g, CORE, mirror),
+                    lambda mirror=mirror: segment_velocities_vjp(pts, a, b, g, CORE, mirror, v_bar), repeats),
                 "velocities_jvp": timed_pair(
-                    lambda: segment_velocities(pts, a, b, g, CORE, mirror),
-                    lambda: segment_velocities_jvp(pts, a, b, g, CORE, mirror, *d), repeats),
+                    lambda mirror=mirror: segment_velocities(pts, a, b, g, CORE, mirror),
+                    lambda mirror=mirror: segment_velocities_jvp(pts, a, b, g, CORE, mirror, *d), repeats),
                 "normal_influence_vjp": timed_pair(
-                    lambda: segment_normal_influence(pts, nrm, a, b, CORE, mirror),
-                    lambda: segment_normal_influence_vjp(pts, nrm, a, b, CORE, mirror, A_bar), repeats),
+                    lambda mirror=mirror: segment_normal_influence(pts, nrm, a, b, CORE, mirror),
+                    lambda mirror=mirror: segment_normal_influence_vjp(pts, nrm, a, b, CORE, mirror, A_bar),
+                    repeats),
             }
             key = f"threads_{threads}_{'mirror' if mirror else 'no_mirror'}"
             cases[key] = t

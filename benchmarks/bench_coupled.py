@@ -17,13 +17,12 @@ import resource
 import time
 
 import numpy as np
+from _report import save
 
 import flapshell
-from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import simulate_coupled
-
-from _report import save
+from flapshell.runtime import setup
 
 
 def main() -> None:

@@ -28,6 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from _report import machine, save
+
 from flapshell.config import Config, with_overrides
 from flapshell.io import read_thickness
 from flapshell.optimize.evaluator import ADJOINT_TOL, GRADIENT_SOLVER_TOL

@@ -20,9 +20,9 @@ import time
 
 import numba as nb
 import numpy as np
+from _report import machine, save
 
 from flapshell.aero import biot_savart as bs
-from _report import machine, save
 
 KERNELS = ("_velocities_kernel", "_normal_influence_kernel", "_velocities_vjp_sets_kernel",
            "_velocity_gradients_kernel", "_velocities_jvp_kernel", "_normal_influence_vjp_kernel")
@@ -68,7 +68,7 @@ def main(repeats: int = 15, inner: int = 5) -> None:
         values[name] = {c: _as_tuple(f()) for c, f in calls.items()}
     _use(mine)
     for c in calls:
-        for x, y in zip(values["FASTMATH"][c], values["fastmath=True"][c]):
+        for x, y in zip(values["FASTMATH"][c], values["fastmath=True"][c], strict=True):
             scale = np.max(np.abs(y))
             if not np.max(np.abs(np.asarray(x) - y)) <= 1e-12 * scale:
                 raise SystemExit(f"{c}: the two flag sets disagree beyond round-off")

@@ -19,14 +19,13 @@ import resource
 import time
 
 import numpy as np
+from _report import save
 
 import flapshell
-from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import simulate_coupled
+from flapshell.runtime import setup
 from flapshell.sensitivity import adjoint_gradients, direct_derivatives
-
-from _report import save
 
 
 def main() -> None:

@@ -35,7 +35,8 @@ def _tangent_timings(model, n_rep: int = 30) -> dict:
     d = model.to_full(model.to_free(rng.normal(size=(model.n_nodes, 6)) * np.r_[[1e-3] * 3, [1e-1] * 3]))
     de, t, data = jnp.asarray(d)[model.tri_jax], jnp.asarray(model.thickness), model.data
     fns = {
-        "chain_rule": jax.jit(lambda de: jax.vmap(cr.element_force_tangent_pre)(data.x_el, de, t, data.km1, data.kb1)[1]),
+        "chain_rule": jax.jit(
+            lambda de: jax.vmap(cr.element_force_tangent_pre)(data.x_el, de, t, data.km1, data.kb1)[1]),
         "jacfwd_of_grad": jax.jit(lambda de: jax.vmap(cr.element_tangent_pre)(data.x_el, de, t, data.km1, data.kb1)),
     }
     ref = np.asarray(fns["jacfwd_of_grad"](de))

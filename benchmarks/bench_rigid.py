@@ -20,9 +20,9 @@ import time
 from pathlib import Path
 
 import flapshell
-from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_rigid
+from flapshell.runtime import setup
 
 
 def profile_split(cfg: Config) -> dict[str, float]:

@@ -22,7 +22,6 @@ import subprocess
 import sys
 
 import numba
-
 from _report import save
 
 POLICIES = ("ACTIVE", "PASSIVE")

@@ -25,8 +25,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
 from _report import machine, save
+
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import coefficient_summary, coupled_histories, simulate_coupled
 from flapshell.io import read_thickness

@@ -31,8 +31,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
 from _report import machine, save
+
 from flapshell.config import Config
 from flapshell.optimize.baseline import run_baseline
 from flapshell.optimize.checkpoint import load_iteration, read_history
@@ -43,7 +43,8 @@ from flapshell.runtime import setup
 
 def _baseline(cfg, run: Path, problem: dict):
     """The optimizer's scaling: the case's stored baseline run (``caseN/baseline``, the layout of
-    ``reproduce``), reused as the optimizer reuses it; it must give the checkpoint's C_T0, C_P0."""
+    ``reproduce``), reused as the optimizer reuses it; it must give the checkpoint's C_T0, C_P0.
+    """
     base = run_baseline(cfg, run.parent / "baseline")
     if (base.CT, base.CP, base.mass_kg) != (problem["CT0"], problem["CP0"], problem["mass0_kg"]):
         raise SystemExit(f"{run.parent / 'baseline'} is not the baseline of {run}: "

@@ -1,6 +1,6 @@
 """Time-step and mesh convergence of CT_ave and CP_ave for the baseline flexible wing, case 1.
 
-    .venv/bin/python cases/flexible_convergence.py    # writes results/flexible_convergence/
+.venv/bin/python cases/flexible_convergence.py    # writes results/flexible_convergence/
 """
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_flexible
+from flapshell.runtime import setup
 
 RUNS = [((16, 8), 100), ((8, 4), 50), ((24, 12), 50), ((16, 8), 25)]  # (16 x 8, 50): the baseline run
 

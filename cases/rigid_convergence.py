@@ -11,9 +11,9 @@ import json
 import time
 from pathlib import Path
 
-from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_rigid
+from flapshell.runtime import setup
 
 
 def main() -> None:

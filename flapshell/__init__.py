@@ -9,7 +9,8 @@ Importing the package has no side effects. The public drivers and the command li
 compile cache, the thread policy).
 """
 
-from importlib.metadata import PackageNotFoundError, version as _version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 
 try:
     __version__ = _version("flapshell")

@@ -132,6 +132,7 @@ class TimeConfig:
 
     @property
     def n_steps(self) -> int:
+        """Number of time steps of a run: steps_per_cycle * n_cycles."""
         return self.steps_per_cycle * self.n_cycles
 
 
@@ -207,16 +208,19 @@ class Config:
         return self.kinematics.period / self.time.steps_per_cycle
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as a nested dict, one table per section (the form :meth:`from_dict` reads)."""
         return asdict(self)
 
     def to_toml(self) -> str:
+        """The config as TOML text (the form :meth:`from_toml` reads)."""
         return tomli_w.dumps(self.to_dict())
 
     def write_toml(self, path: str | Path) -> None:
+        """Write :meth:`to_toml` to the file ``path``."""
         Path(path).write_text(self.to_toml())
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Config":
+    def from_dict(cls, data: dict[str, Any]) -> Config:
         """Build a config from a (possibly partial) nested dict; unknown keys are errors."""
         sections = {f.name: f for f in fields(cls)}
         kwargs: dict[str, Any] = {}
@@ -237,7 +241,10 @@ class Config:
         return cls(**kwargs)
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "Config":
+    def from_toml(cls, path: str | Path) -> Config:
+        """Read a config from a (possibly partial) TOML file, as :meth:`from_dict`; a missing file
+        or invalid TOML raises :class:`ConfigError`.
+        """
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"config file {str(path)!r} does not exist")

@@ -36,7 +36,8 @@ THICKNESS_RANGE_M = (1e-6, 0.05)
 
 def json_default(x: Any) -> Any:
     """``default`` of :func:`json.dumps`: arrays become lists, NumPy scalars Python numbers,
-    paths strings; anything else is a TypeError naming its type."""
+    paths strings; anything else is a TypeError naming its type.
+    """
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, (np.floating, np.integer, np.bool_)):
@@ -53,14 +54,16 @@ def json_bytes(obj: Any, indent: int | None = 2) -> bytes:
 
 def json_roundtrip(obj: Any) -> Any:
     """``obj`` as it reads back from JSON (NumPy values and paths converted, tuples as lists):
-    the form to compare with what a file holds."""
+    the form to compare with what a file holds.
+    """
     return json.loads(json.dumps(obj, default=json_default))
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: a temporary file in the same folder, flushed to
     disk, then moved into place. On an error the temporary file is removed and ``path`` is left
-    as it was."""
+    as it was.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -84,7 +87,8 @@ def atomic_savez(path: str | Path, arrays: Mapping[str, Any]) -> None:
 
 def append_line(path: str | Path, record: Any) -> None:
     """Append ``record`` as one JSON line to ``path`` and flush it to disk (a log that an
-    interruption can only cut at its last line)."""
+    interruption can only cut at its last line).
+    """
     with open(path, "a") as fh:
         fh.write(json.dumps(record, default=json_default) + "\n")
         fh.flush()
@@ -93,7 +97,8 @@ def append_line(path: str | Path, record: Any) -> None:
 
 def read_lines(path: str | Path) -> list[dict]:
     """The records of a JSON-lines file written by :func:`append_line` (none if it does not
-    exist); a torn last line, from an interruption, is skipped."""
+    exist); a torn last line, from an interruption, is skipped.
+    """
     path = Path(path)
     if not path.is_file():
         return []
@@ -108,7 +113,8 @@ def read_lines(path: str | Path) -> list[dict]:
 
 def csv_bytes(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> bytes:
     """A CSV file of ``rows`` under ``header``; floats are written with ``repr`` (exact round
-    trip)."""
+    trip).
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
@@ -153,7 +159,7 @@ def write_history(folder: Path, columns: Mapping[str, np.ndarray]) -> None:
         w = csv.writer(f)
         w.writerow(names)
         for row in data:
-            w.writerow([f"{v:.10g}" if k != "step" else str(int(v)) for k, v in zip(names, row)])
+            w.writerow([f"{v:.10g}" if k != "step" else str(int(v)) for k, v in zip(names, row, strict=True)])
 
 
 def write_fields(folder: Path, **arrays: np.ndarray) -> None:
@@ -184,7 +190,8 @@ def read_thickness(path: str | Path, n_elements: int, lo: float = THICKNESS_RANG
                    hi: float = THICKNESS_RANGE_M[1]) -> np.ndarray:
     """Element thicknesses (n_elements,) m from a CSV (one value per line, or a column named
     ``thickness_m``) or NPY file; a wrong length or a value outside [lo, hi] m is a ValueError
-    naming the file, the element and the range."""
+    naming the file, the element and the range.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"thickness file {str(path)!r} does not exist")

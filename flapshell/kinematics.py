@@ -20,7 +20,7 @@ def beta(t, kin: KinematicsConfig):
 
 
 def beta_dot(t, kin: KinematicsConfig):
-    """d beta / dt in rad/s (analytic derivative of Eq. 26)."""
+    """D beta / dt in rad/s (analytic derivative of Eq. 26)."""
     t = np.asarray(t, dtype=float)
     e = np.exp(kin.beta_o * t**2)
     w = kin.omega

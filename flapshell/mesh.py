@@ -43,10 +43,12 @@ class WingMesh:
 
     @property
     def n_nodes(self) -> int:
+        """Number of nodes."""
         return self.nodes.shape[0]
 
     @property
     def n_elements(self) -> int:
+        """Number of triangles."""
         return self.triangles.shape[0]
 
     @property
@@ -55,6 +57,7 @@ class WingMesh:
         return (self.n_chord + 1, self.n_span + 1)
 
     def node_index(self, i: int, j: int) -> int:
+        """Index of the node in chordwise row ``i`` and spanwise column ``j`` of the grid."""
         return i * (self.n_span + 1) + j
 
     def grid(self, points: np.ndarray) -> np.ndarray:

@@ -41,7 +41,7 @@ def plot_force_history(t_over_T: np.ndarray, series: dict[str, np.ndarray], path
     """Lift and thrust coefficient histories (paper Fig. 4); ``series`` maps label -> values."""
     fig = Figure(figsize=(7.5, 5.0))
     axes = fig.subplots(2, 1, sharex=True)
-    for ax, key in zip(axes, ("CL", "CT")):
+    for ax, key in zip(axes, ("CL", "CT"), strict=True):
         for label, values in series.items():
             if label.endswith(key):
                 ax.plot(t_over_T, values, label=label)
@@ -161,7 +161,7 @@ def plot_gradient_maps(mesh, gradients: dict[str, np.ndarray], path: str | Path,
     fig = Figure(figsize=(5.0 * n + 0.8, 3.4))
     axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
     x, y = mesh.nodes[:, 0] * 1e3, mesh.nodes[:, 1] * 1e3
-    for ax, (name, g) in zip(axes, gradients.items()):
+    for ax, (name, g) in zip(axes, gradients.items(), strict=True):
         g = np.asarray(g, dtype=float)
         lim = float(np.max(np.abs(g))) or 1.0
         pc = ax.tripcolor(y, x, mesh.triangles, facecolors=g, vmin=-lim, vmax=lim, cmap="RdBu_r",

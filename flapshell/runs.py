@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from tqdm import tqdm
 
 from flapshell import __version__
@@ -23,13 +22,21 @@ from flapshell.aero.lattice import ring_corners
 from flapshell.aero.march import AeroHistory, aero_params, coefficients, flapping_motion, last_cycle_average, march
 from flapshell.config import Config, ConfigError
 from flapshell.coupling import (
-    coefficient_summary, coupled_histories, simulate_coupled, von_mises_summary, wing_inertial,
+    coefficient_summary,
+    coupled_histories,
+    simulate_coupled,
+    von_mises_summary,
+    wing_inertial,
 )
 from flapshell.io import results_folder, write_fields, write_history, write_summary, write_vtk_series
 from flapshell.kinematics import beta
 from flapshell.mesh import clamped_nodes, wing_mesh
 from flapshell.plots import (
-    downstroke_instants, plot_force_history, plot_gradient_maps, plot_power_parts, plot_tip_history,
+    downstroke_instants,
+    plot_force_history,
+    plot_gradient_maps,
+    plot_power_parts,
+    plot_tip_history,
     plot_wing_wake,
 )
 from flapshell.runtime import setup
@@ -210,7 +217,8 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
                          thickness=thickness, von_mises_peak_Pa=vm_el)
             plot_force_history(tt, {"flexible CL": hist["CL"], "flexible CT": hist["CT"]}, tmp / "force_history.png",
                                marks=marks, title=f"Flexible wing, case {res.case}")
-            tip = np.stack([hist[k] for k in ("tip_u_m", "tip_v_m", "tip_w_m", "tip_rx_rad", "tip_ry_rad", "tip_rz_rad")], 1)
+            tip = np.stack([hist[k] for k in ("tip_u_m", "tip_v_m", "tip_w_m",
+                                              "tip_rx_rad", "tip_ry_rad", "tip_rz_rad")], 1)
             plot_tip_history(tt, tip, cfg.wing.chord, tmp / "tip_history.png",
                              title=f"Trailing-edge wingtip, case {res.case}")
             last = slice(-n, None)
@@ -218,7 +226,8 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
                 parts = {"input": hist["P_input_W"][last] / q, "aerodynamic": hist["P_aero_W"][last] / q,
                          "strain-energy rate": hist["SER_W"][last] / q, "KER rigid": hist["KER_rigid_W"][last] / q,
                          "KER deformational": hist["KER_def_W"][last] / q, "damping": hist["P_damp_W"][last] / q}
-                plot_power_parts(tt[last], parts, tmp / "power_parts.png", title="Input power and its parts (last cycle)")
+                plot_power_parts(tt[last], parts, tmp / "power_parts.png",
+                                 title="Input power and its parts (last cycle)")
             snaps = []
             for m in marks:
                 s = res.steps[m + 1]
@@ -241,7 +250,8 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
 
 def _te_corners(P: np.ndarray) -> np.ndarray:
     """(ns+1, 3) trailing-edge ring corners of the wing nodes P (nc+1, ns+1, 3): where the wake
-    grid of a figure or a VTK frame closes."""
+    grid of a figure or a VTK frame closes.
+    """
     return ring_corners(P)[-1]
 
 

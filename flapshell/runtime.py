@@ -45,13 +45,15 @@ def cache_dir() -> Path | None:
 
 def thread_policy() -> None:
     """``OMP_WAIT_POLICY=PASSIVE`` unless the user has set it (module docstring); the
-    Biot-Savart kernels call it before their first parallel run."""
+    Biot-Savart kernels call it before their first parallel run.
+    """
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def setup() -> None:
     """Float64 JAX, the persistent compilation cache and the OpenMP wait policy (module
-    docstring). Idempotent; call it before the first JAX computation of a process."""
+    docstring). Idempotent; call it before the first JAX computation of a process.
+    """
     thread_policy()
     if not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)

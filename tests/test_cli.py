@@ -1,6 +1,10 @@
-"""Command line: simulate --rigid writes the results folder; bad input is a clear error."""
+"""Command line: simulate --rigid writes the results folder; bad input is a clear error; the
+README's synopsis is the parser's.
+"""
 
+import argparse
 import json
+from pathlib import Path
 
 import meshio
 import pytest
@@ -87,7 +91,8 @@ def test_simulate_flexible_cli_tiny_mesh(tmp_path):
 
 def test_verify_command_writes_records(tmp_path, monkeypatch, capsys):
     """`flapshell verify` writes verification.json with the documented fields (aero cases only
-    here, to keep the test fast) and exits 0 when every case passes."""
+    here, to keep the test fast) and exits 0 when every case passes.
+    """
     monkeypatch.setattr(suite, "CAPABILITIES", {"aero": aero})
     out = tmp_path / "v"
     rc = main(["verify", "--quick", "--out", str(out), "--quiet"])
@@ -99,7 +104,8 @@ def test_verify_command_writes_records(tmp_path, monkeypatch, capsys):
 
 def test_function_flag_takes_several_names_and_repeats(capsys):
     """``--function CT CP`` and ``--function CT --function CP`` name the same functions; an
-    unknown name is an error naming the allowed ones."""
+    unknown name is an error naming the allowed ones.
+    """
     p = make_parser()
     assert p.parse_args(["gradient", "--function", "CT", "CP"]).function == ["CT", "CP"]
     assert p.parse_args(["gradient", "--function", "CT", "--function", "CP", "eta"]).function == [
@@ -107,3 +113,31 @@ def test_function_flag_takes_several_names_and_repeats(capsys):
     with pytest.raises(SystemExit):
         p.parse_args(["gradient", "--function", "CX"])
     assert "invalid choice: 'CX'" in capsys.readouterr().err
+
+
+def _readme_synopsis() -> dict[str, str]:
+    """The README's command-line synopsis: command -> its text (continuation lines joined)."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("## Command line", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+    commands: dict[str, str] = {}
+    for line in block.strip().splitlines():
+        if line.startswith("flapshell "):
+            name = line.split()[1]
+            commands[name] = line
+        else:
+            commands[name] += " " + line.strip()
+    return commands
+
+
+def test_readme_synopsis_matches_the_parser():
+    """Every subcommand of the parser is in the README's synopsis with exactly its flags, in
+    the parser's usage form (choices and metavars included).
+    """
+    parser = make_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    readme = _readme_synopsis()
+    assert sorted(readme) == sorted(sub.choices)
+    for name, p in sub.choices.items():
+        usage = " ".join(p.format_usage().split())
+        usage = usage.removeprefix(f"usage: flapshell {name} ").replace("[-h] ", "")
+        assert " ".join(readme[name].split()) == f"flapshell {name} {usage}", name

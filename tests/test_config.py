@@ -13,7 +13,8 @@ def test_defaults_are_the_paper_table_1():
     assert (cfg.wing.chord, cfg.wing.length, cfg.wing.root_offset) == (0.05, 0.10, 0.08)
     assert (cfg.wing.n_span, cfg.wing.n_chord) == (16, 8)
     m = cfg.material
-    assert (m.youngs_modulus, m.poisson_ratio, m.density, m.thickness, m.damping_alpha) == (40e9, 0.3, 1400.0, 0.5e-3, 20.0)
+    assert ((m.youngs_modulus, m.poisson_ratio, m.density, m.thickness, m.damping_alpha)
+            == (40e9, 0.3, 1400.0, 0.5e-3, 20.0))
     assert (cfg.flow.velocity, cfg.flow.density) == (5.0, 1.225)
     assert (cfg.kinematics.beta_m, cfg.kinematics.beta_o, cfg.kinematics.omega) == (-math.pi / 4, -1000.0, 40.0)
     assert (cfg.time.steps_per_cycle, cfg.time.n_cycles, cfg.aero.n_free_wake) == (50, 4, 10)

@@ -23,7 +23,8 @@ def coarse_run(tmp_path_factory):
 def test_paper_findings_hold_on_coarse_lattice(coarse_run):
     """Paper section 5 (Fig. 4): time-averaged lift ~ 0 (mirror-symmetric reciprocating motion),
     positive mean thrust in both half strokes, peak lift at mid-downstroke, periodic after the
-    start-up (the exp(beta_o t^2) ramp is gone after the first cycle)."""
+    start-up (the exp(beta_o t^2) ramp is gone after the first cycle).
+    """
     cfg, res, _ = coarse_run
     s, h = res.summary, res.history
     n = cfg.time.steps_per_cycle
@@ -42,7 +43,8 @@ def test_paper_findings_hold_on_coarse_lattice(coarse_run):
 
 def test_aerodynamic_power_equals_torque_times_rate(coarse_run):
     """Rigid rotation about X: the power -sum F.V of the consistent nodal loads equals
-    -M_X beta_dot, with M_X the moment of the same loads about the flapping axis."""
+    -M_X beta_dot, with M_X the moment of the same loads about the flapping axis.
+    """
     cfg, res, _ = coarse_run
     a = res.aero
     r = a.wing_nodes
@@ -61,7 +63,8 @@ def test_results_folder_contents(coarse_run):
     assert summary["n_steps"] == 72
     with open(out / "history.csv") as f:
         header = next(csv.reader(f))
-    assert header[:6] == ["step", "t", "t_over_T", "beta", "CL", "CT"] or {"step", "t", "beta", "CL", "CT", "CP"} <= set(header)
+    assert (header[:6] == ["step", "t", "t_over_T", "beta", "CL", "CT"]
+            or {"step", "t", "beta", "CL", "CT", "CP"} <= set(header))
     back = read_results(out)
     assert back["summary"]["CT_ave"] == pytest.approx(res.summary["CT_ave"], rel=1e-12)
     np.testing.assert_allclose(back["history"]["CT"], res.history["CT"], rtol=1e-9)
@@ -76,7 +79,8 @@ def test_regression_coarse_paper_wing(method, ct, cp):
     """Regression (not verification): CT_ave and CP_ave of the coarse paper wing (8 x 4, two
     cycles of 24 steps) as computed on 2026-12-14; a change flags a change of the model. The
     Kutta-Joukowski loads are larger at this motion's large effective angles of attack (see
-    docs/verification.md)."""
+    docs/verification.md).
+    """
     cfg = with_overrides(Config(), wing={"n_span": 8, "n_chord": 4}, time={"steps_per_cycle": 24, "n_cycles": 2},
                          aero={"force_method": method})
     s = run_rigid(cfg).summary

@@ -110,7 +110,7 @@ def _segment_velocity_jax(points, a, b, gamma, core):
 # --------------------------------------------------------------------------- Numba kernels
 @intrinsic
 def _det2(typingctx, a, b, c, d):
-    """a b - c d as fma(a, b, -(c d)), emitted without fast-math flags so that the compiler
+    """A b - c d as fma(a, b, -(c d)), emitted without fast-math flags so that the compiler
     can neither fuse nor reorder it otherwise.
 
     On the axis of a segment (and at its end points) r1 x r2 is pure round-off, amplified by
@@ -139,7 +139,8 @@ def _det2(typingctx, a, b, c, d):
 @nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_geometry(px, py, pz, ax, ay, az, bx, by, bz, eps2):
     """r1 = p - a, r2 = p - b, r0 = b - a, c = r1 x r2 and den = |c|^2 + eps^2 |r0|^2 of one
-    point and one segment (the terms every pair kernel starts from)."""
+    point and one segment (the terms every pair kernel starts from).
+    """
     r1x, r1y, r1z = px - ax, py - ay, pz - az
     r2x, r2y, r2z = px - bx, py - by, pz - bz
     r0x, r0y, r0z = bx - ax, by - ay, bz - az
@@ -153,7 +154,8 @@ def _pair_geometry(px, py, pz, ax, ay, az, bx, by, bz, eps2):
 @nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, den, eps2):
     """1/den, 1/n_i, D_i = r0.r_i / n_i and k = (D_1 - D_2) / den (den > 0), shared by the
-    derivative kernels; n_i = sqrt(|r_i|^2 + eps^2)."""
+    derivative kernels; n_i = sqrt(|r_i|^2 + eps^2).
+    """
     inv_den = 1.0 / den
     i1 = 1.0 / math.sqrt(r1x * r1x + r1y * r1y + r1z * r1z + eps2)
     i2 = 1.0 / math.sqrt(r2x * r2x + r2y * r2y + r2z * r2z + eps2)
@@ -183,7 +185,8 @@ def _pair(px, py, pz, ax, ay, az, bx, by, bz, eps2):
 @nb.njit(inline="always")
 def _segment_ends(a, b, s, img):
     """Start and end of segment ``s`` (img = 0), or of its image about the X-Z plane (img = 1),
-    which runs from m(b) to m(a), m = diag(1, -1, 1)."""
+    which runs from m(b) to m(a), m = diag(1, -1, 1).
+    """
     if img == 0:
         return a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
     return b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
@@ -255,7 +258,8 @@ def _normal_influence_kernel(points, normals, a, b, eps2, mirror, out):
 def _as_points(x, name: str) -> np.ndarray:
     """``x`` as a C-contiguous float64 (n, 3) kernel input, or a ValueError naming it. Every
     public kernel call passes here first, so it also sets the OpenMP wait policy
-    (:func:`flapshell.runtime.thread_policy`) before the first parallel kernel loads libgomp."""
+    (:func:`flapshell.runtime.thread_policy`) before the first parallel kernel loads libgomp.
+    """
     thread_policy()
     x = np.ascontiguousarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != 3:
@@ -326,7 +330,7 @@ def segment_normal_influence(points, normals, a, b, core: float, mirror: bool = 
 
 @nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_vjp(px, py, pz, ax, ay, az, bx, by, bz, wx, wy, wz, eps2):
-    """u = (4 pi) velocity per unit circulation, and w^T du/d(p, a, b): 12 scalars."""
+    """U = (4 pi) velocity per unit circulation, and w^T du/d(p, a, b): 12 scalars."""
     r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
         px, py, pz, ax, ay, az, bx, by, bz, eps2)
     if den <= 0.0:
@@ -359,7 +363,7 @@ def _pair_vjp(px, py, pz, ax, ay, az, bx, by, bz, wx, wy, wz, eps2):
 
 @nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_jvp(px, py, pz, ax, ay, az, bx, by, bz, dpx, dpy, dpz, dax, day, daz, dbx, dby, dbz, eps2):
-    """u = (4 pi) velocity per unit circulation and its tangent du along (dp, da, db): 6 scalars."""
+    """U = (4 pi) velocity per unit circulation and its tangent du along (dp, da, db): 6 scalars."""
     r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
         px, py, pz, ax, ay, az, bx, by, bz, eps2)
     if den <= 0.0:
@@ -429,7 +433,8 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
 @nb.njit(inline="always")
 def _store_ends(acc, j, gax, gay, gaz, gbx, gby, gbz):
     """Column ``j`` of rows 0-5 of ``acc``: one point's terms of a segment's end-point
-    cotangents, summed over the points by :func:`_row_sums`."""
+    cotangents, summed over the points by :func:`_row_sums`.
+    """
     acc[0, j] = gax
     acc[1, j] = gay
     acc[2, j] = gaz
@@ -442,7 +447,8 @@ def _store_ends(acc, j, gax, gay, gaz, gbx, gby, gbz):
 def _row_sums(acc, m):
     """Sums over the first ``m`` columns of rows 0-5 of ``acc``: a segment's end-point
     cotangents from the per-point terms that the VJP kernels store in their vectorized loop
-    (summing inside it would need ``reassoc``, which FASTMATH leaves out)."""
+    (summing inside it would need ``reassoc``, which FASTMATH leaves out).
+    """
     s0 = s1 = s2 = s3 = s4 = s5 = 0.0
     for j in range(m):
         s0 += acc[0, j]
@@ -579,7 +585,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
 
 @nb.njit(inline="always", fastmath=FASTMATH)
 def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
-    """u = (4 pi) velocity per unit circulation; adds g du_j/dp_k to G[j, k] (3 x 3).
+    """U = (4 pi) velocity per unit circulation; adds g du_j/dp_k to G[j, k] (3 x 3).
 
     The tangent of :func:`_pair_jvp` along dp = e_k (segment fixed): s1 = s2 = e_k, s0 = 0,
     so dc = r0 x e_k, dden = 2 c.dc, dD_i = (r0_k - (D_i / n_i) r_i,k) / n_i; the shared

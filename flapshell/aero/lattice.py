@@ -62,6 +62,7 @@ class PanelGeometry:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(nc, ns): the panel grid, chordwise first."""
         return self.areas.shape
 
 

@@ -26,8 +26,9 @@ class AeroHistory:
     """Per-step results of a prescribed-motion run (step i = 1..n at t_i = i dt).
 
     t : (n,) s; force : (n, 3) N on the real wing; power : (n,) W on the real wing;
-    gamma : (n, nc, ns) m^2/s; delta_p : (n, nc, ns) Pa; nodal_forces : (n, nc+1, ns+1, 3) N; wing_nodes : (n, nc+1, ns+1, 3) m; wakes : wake after each
-    step's solve (the wake the step saw), n entries.
+    gamma : (n, nc, ns) m^2/s; delta_p : (n, nc, ns) Pa; nodal_forces : (n, nc+1, ns+1, 3) N;
+    wing_nodes : (n, nc+1, ns+1, 3) m; wakes : wake after each step's solve (the wake the step
+    saw), n entries.
     """
 
     t: np.ndarray

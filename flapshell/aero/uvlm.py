@@ -81,11 +81,13 @@ class Wake:
     strengths: np.ndarray
 
     @classmethod
-    def empty(cls, n_span: int) -> "Wake":
+    def empty(cls, n_span: int) -> Wake:
+        """A wake of no rows behind a wing of ``n_span`` spanwise panels."""
         return cls(nodes=np.zeros((0, n_span + 1, 3)), strengths=np.zeros((0, n_span)))
 
     @property
     def n_rows(self) -> int:
+        """Number of shed ring rows."""
         return self.strengths.shape[0]
 
     def grid(self, trailing_edge: np.ndarray) -> np.ndarray:
@@ -125,7 +127,8 @@ class Loads:
 @lru_cache(maxsize=16)
 def ring_incidence(nc: int, ns: int) -> np.ndarray:
     """Read-only (n_seg, nc ns) ring -> segment incidence matrix of an nc x ns lattice, cached
-    (:func:`~flapshell.aero.lattice.incidence_matrix`; a pure function of the lattice shape)."""
+    (:func:`~flapshell.aero.lattice.incidence_matrix`; a pure function of the lattice shape).
+    """
     T = incidence_matrix(nc, ns)
     T.flags.writeable = False
     return T

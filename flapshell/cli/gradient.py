@@ -17,6 +17,12 @@ DEFAULT_FUNCTIONS = ("CT", "CP", "eta", "mass")
 
 
 def cmd_gradient(args: argparse.Namespace) -> int:
+    """``flapshell gradient``: values and adjoint design gradients of one design into ``--out``;
+    prints the values, the timings and any finite-difference check.
+
+    Returns the exit status: 0, or 2 when the ``--thickness`` file cannot be read (bad
+    configurations and failed solves propagate to :func:`flapshell.cli.main`: 2 and 3).
+    """
     cfg = build_config(args)
     thickness = None
     if args.thickness:
@@ -47,13 +53,14 @@ def add_parser(subparsers) -> None:
     g.add_argument("--function", action="extend", nargs="+", choices=FUNCTIONS, metavar="NAME",
                    help=f"functions to differentiate, any of {', '.join(FUNCTIONS)} (one or more, repeatable; "
                         f"default {' '.join(DEFAULT_FUNCTIONS)})")
-    g.add_argument("--thickness", help="element thicknesses (m): CSV or NPY, one value per element")
+    g.add_argument("--thickness", metavar="FILE", help="element thicknesses (m): CSV or NPY, one value per element")
     g.add_argument("--check-fd", type=checked("--check-fd", int, "an integer", lambda v: v >= 0, "be >= 0"),
                    default=0, metavar="K",
                    help="also compare with central finite differences along K random directions (2K more runs)")
-    g.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
-    g.add_argument("--cycles", type=positive_int("--cycles"), help="number of flapping cycles")
-    g.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), help="time steps per cycle")
-    g.add_argument("--out", default="results/gradient", help="results folder (default results/gradient)")
+    g.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
+    g.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
+    g.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
+                   help="time steps per cycle")
+    g.add_argument("--out", metavar="DIR", default="results/gradient", help="results folder (default results/gradient)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_gradient)

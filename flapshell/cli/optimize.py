@@ -90,9 +90,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _mma_setting(text: str) -> tuple[str, object]:
-    """argparse type of ``--mma NAME=VALUE``: a scalar field of MMASettings and a value in its
+    """Argparse type of ``--mma NAME=VALUE``: a scalar field of MMASettings and a value in its
     range (checked against the defaults here, against the run's other settings before any
-    solve)."""
+    solve).
+    """
     name, sep, value = text.partition("=")
     fields = {f.name: f for f in dataclasses.fields(MMASettings)}
     if not sep or name not in fields:
@@ -119,11 +120,11 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="clamped-boundary case (paper section 5)")
     o.add_argument("--problem", choices=tuple(PROBLEMS), required=True,
                    help="max-thrust: Eq. (28), Table 2; min-power: Eq. (29), Table 3")
-    o.add_argument("--max-iter", type=positive_int("--max-iter"), default=50,
+    o.add_argument("--max-iter", type=positive_int("--max-iter"), default=50, metavar="K",
                    help="maximum MMA iterations (default 50)")
     o.add_argument("--resume", action="store_true",
                    help="continue the optimization checkpointed in --out")
-    o.add_argument("--out", help="run folder (default results/optimize/case<N>-<problem>)")
+    o.add_argument("--out", metavar="DIR", help="run folder (default results/optimize/case<N>-<problem>)")
     o.add_argument("--gradient-solver-tol", type=open_unit_float("--gradient-solver-tol"),
                    metavar="TOL",
                    help="Newton and coupling tolerance of the gradient evaluations, in (0, 1) "
@@ -133,7 +134,7 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="replace an MMA setting of the run (repeatable), e.g. asymin=1e-3 "
                         "(flapshell.optimize.mma.MMASettings; on --resume, from the next "
                         "iteration on, recorded in the checkpoint and the summary)")
-    o.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
+    o.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
     o.add_argument("--quiet", action="store_true", help="no progress output")
     o.set_defaults(func=cmd_optimize, evaluate_fn=evaluate, forward_fn=forward)
 
@@ -142,13 +143,13 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                           "its Tables 2 and 3")
     r.add_argument("--quick", action="store_true",
                    help="coarse mesh, few steps and iterations (a pipeline check, minutes)")
-    r.add_argument("--max-iter", type=positive_int("--max-iter"),
+    r.add_argument("--max-iter", type=positive_int("--max-iter"), metavar="K",
                    help="MMA iterations per optimization (default 3 with --quick, else 50)")
-    r.add_argument("--out", default="results/reproduce",
+    r.add_argument("--out", metavar="DIR", default="results/reproduce",
                    help="output folder (default results/reproduce)")
     r.add_argument("--case", type=int, choices=CASES, action="append",
                    help="run only this case (repeatable; default all four)")
     r.add_argument("--resume", action="store_true", help="continue interrupted optimizations")
-    r.add_argument("--config", help="TOML file of base parameters (--quick coarsens it)")
+    r.add_argument("--config", metavar="FILE", help="TOML file of base parameters (--quick coarsens it)")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_reproduce, evaluate_fn=evaluate, forward_fn=forward)

@@ -8,8 +8,9 @@ from flapshell.config import Config, with_overrides
 
 
 def checked(name: str, convert, kind: str, ok, requirement: str):
-    """argparse type: ``convert(text)`` (else "``name`` must be ``kind``"), then ``ok(value)``
-    (else "``name`` must ``requirement``"), each error naming the flag and the value."""
+    """Argparse type: ``convert(text)`` (else "``name`` must be ``kind``"), then ``ok(value)``
+    (else "``name`` must ``requirement``"), each error naming the flag and the value.
+    """
     def parse(text: str):
         try:
             v = convert(text)
@@ -22,12 +23,12 @@ def checked(name: str, convert, kind: str, ok, requirement: str):
 
 
 def positive_int(name: str):
-    """argparse type of an integer >= 1 for flag ``name``."""
+    """Argparse type of an integer >= 1 for flag ``name``."""
     return checked(name, int, "an integer", lambda v: v >= 1, "be >= 1")
 
 
 def open_unit_float(name: str):
-    """argparse type of a float in (0, 1), e.g. a solver tolerance, for flag ``name``."""
+    """Argparse type of a float in (0, 1), e.g. a solver tolerance, for flag ``name``."""
     return checked(name, float, "a number", lambda v: 0.0 < v < 1.0, "lie in (0, 1)")
 
 

@@ -18,6 +18,13 @@ PRINTED = ("CL_ave", "CT_ave", "CP_ave", "eta", "mass_kg", "tip_w_max_m", "max_v
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    """``flapshell simulate``: a rigid, in-vacuo or (default) flexible run into ``--out``; prints
+    the summary entries of :data:`PRINTED` the run has.
+
+    Returns the exit status: 0, or 2 when the ``--thickness`` file cannot be read or is given
+    with ``--rigid`` (bad configurations and failed solves propagate to
+    :func:`flapshell.cli.main`: 2 and 3).
+    """
     cfg = build_config(args)
     out = Path(args.out)
     thickness = None
@@ -51,12 +58,13 @@ def add_parser(subparsers) -> None:
     mode.add_argument("--rigid", action="store_true", help="rigid wing, aerodynamics only")
     mode.add_argument("--in-vacuo", action="store_true", help="flexible wing, inertial loads only (no air)")
     s.add_argument("--case", type=int, choices=CASES, help="clamped-boundary case (paper section 5)")
-    s.add_argument("--config", help="TOML file of parameters (keys as in Config.to_toml())")
-    s.add_argument("--thickness", help="element thicknesses (m): CSV or NPY, one value per element")
+    s.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
+    s.add_argument("--thickness", metavar="FILE", help="element thicknesses (m): CSV or NPY, one value per element")
     s.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
-    s.add_argument("--cycles", type=positive_int("--cycles"), help="number of flapping cycles")
-    s.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), help="time steps per cycle")
+    s.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
+    s.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
+                   help="time steps per cycle")
     s.add_argument("--vtk", action="store_true", help="also write a VTK time series of wing and wake (flexible)")
-    s.add_argument("--out", default="results/run", help="results folder (default results/run)")
+    s.add_argument("--out", metavar="DIR", default="results/run", help="results folder (default results/run)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)

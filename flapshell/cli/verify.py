@@ -11,6 +11,11 @@ from flapshell.verification.suite import run_suite
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    """``flapshell verify``: every verification case, records written to ``--out`` and printed as
+    a table.
+
+    Returns the exit status: 0 when every record passes, 1 otherwise.
+    """
     records = run_suite(quick=args.quick, out=Path(args.out), progress=reporter(args))
     print(records_table(records))
     print(f"verification records written to {args.out}")
@@ -21,6 +26,6 @@ def add_parser(subparsers) -> None:
     """Register ``verify`` on an argparse ``subparsers`` object."""
     v = subparsers.add_parser("verify", help="run the verification cases and write verification.json")
     v.add_argument("--quick", action="store_true", help="coarse meshes and few steps (about a minute)")
-    v.add_argument("--out", default="results/verify", help="output folder (default results/verify)")
+    v.add_argument("--out", metavar="DIR", default="results/verify", help="output folder (default results/verify)")
     v.add_argument("--quiet", action="store_true", help="no progress output")
     v.set_defaults(func=cmd_verify)

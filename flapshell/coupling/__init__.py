@@ -8,7 +8,10 @@ averages, peak stress of a run).
 from flapshell.coupling.march import CoupledResult, CoupledStep, simulate_coupled
 from flapshell.coupling.step import CouplingConvergenceError, WarmStart, wing_inertial
 from flapshell.coupling.summaries import (
-    coefficient_summary, coupled_histories, input_power_from_reactions, von_mises_summary,
+    coefficient_summary,
+    coupled_histories,
+    input_power_from_reactions,
+    von_mises_summary,
 )
 
 __all__ = [

@@ -78,11 +78,13 @@ class CoupledResult:
 
     @property
     def t(self) -> np.ndarray:
+        """(n+1,) s, times of the steps 0..n."""
         return np.array([s.t for s in self.steps])
 
     def warm_start(self) -> WarmStart:
-        """This run's trajectory as the :class:`~flapshell.coupling.step.WarmStart` of a run at
-        a nearby design."""
+        """The run's trajectory as the :class:`~flapshell.coupling.step.WarmStart` of a run at
+        a nearby design.
+        """
         return WarmStart(np.array([s.u for s in self.steps]), np.array([s.v for s in self.steps[:2]]))
 
 

@@ -79,7 +79,8 @@ class WarmStart:
 
     def check(self, n_steps: int, n_nodes: int) -> None:
         """Raise ValueError naming ``warm_start`` unless the arrays fit a run of ``n_steps``
-        steps on ``n_nodes`` nodes and are finite."""
+        steps on ``n_nodes`` nodes and are finite.
+        """
         want = ((n_steps + 1, n_nodes, 6), (2, n_nodes, 6))
         got = (np.shape(self.u), np.shape(self.v_start))
         if got != want:
@@ -189,7 +190,8 @@ class StepOutcome(NamedTuple):
     """A converged aeroelastic step: the structural state, the last aerodynamic solve (at the
     converged shape) and its loads, R(beta_i), the body-frame nodal load (n_nodes, 6) of the
     converged state, the sub-iteration and Newton counts, the pressure-change history, and the
-    time spent in the aerodynamic and structural solves (s)."""
+    time spent in the aerodynamic and structural solves (s).
+    """
 
     state: DynamicState
     solution: Solution
@@ -226,6 +228,7 @@ def coupled_step(i: int, model, mesh: WingMesh, frame: FrameMotion, gp: GenAlpha
     hist: list[float] = []
     newton_total = 0
     t_aero = t_struct = 0.0
+    tight = False
     for k in range(cfg.solver.max_coupling_iter + 1):
         v_k, _ = newmark_update(u_k, state.u, state.v, state.a, dt, gp[2], gp[3])
         t0 = time.perf_counter()

@@ -18,7 +18,7 @@ from flapshell.config import Config
 from flapshell.coupling.march import CoupledResult
 from flapshell.kinematics import beta
 from flapshell.structure import outputs
-from flapshell.structure.residuals import motion_residual
+from flapshell.structure.residuals import compiled_motion_residual
 
 
 def input_power_from_reactions(res: CoupledResult) -> np.ndarray:
@@ -39,7 +39,7 @@ def input_power_from_reactions(res: CoupledResult) -> np.ndarray:
         om, omd = frame.rates(s.t)
         f = np.zeros_like(s.u)
         f[:, :3] = s.loads_body
-        r = np.asarray(motion_residual(
+        r = np.asarray(compiled_motion_residual(
             jnp.asarray(s.u), jnp.asarray(s.v), jnp.asarray(s.a), jnp.asarray(model.thickness), jnp.asarray(f),
             jnp.asarray(om), jnp.asarray(omd), jnp.asarray(offset), data=model.data, triangles=model.tri_jax,
             damping_alpha=model.damping_alpha))

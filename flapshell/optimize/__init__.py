@@ -11,8 +11,16 @@ findings), ``reproduce`` (the eight optimizations), ``figures``. See ``docs/opti
 
 from flapshell.optimize.driver import EvaluationFailed, MMAResult, OptimizationFailed, run_mma
 from flapshell.optimize.mma import (
-    MMAInfo, MMASettings, MMAState, SubproblemResult, kkt_residual, mma_init, mma_update,
-    solve_subproblem, stationarity_residual, stopping_reason,
+    MMAInfo,
+    MMASettings,
+    MMAState,
+    SubproblemResult,
+    kkt_residual,
+    mma_init,
+    mma_update,
+    solve_subproblem,
+    stationarity_residual,
+    stopping_reason,
 )
 from flapshell.optimize.settings import RunSettings, settings_changes, stored_settings
 

@@ -56,6 +56,9 @@ class Baseline:
     summary: dict
 
     def to_dict(self) -> dict:
+        """The baseline as a JSON-ready dict (``CT_ave``, ``CP_ave`` as in run summaries; ``folder``
+        a string), without ``summary``.
+        """
         return {"case": self.case, "thickness_m": self.thickness_m, "mass_kg": self.mass_kg,
                 "CT_ave": self.CT, "CP_ave": self.CP, "eta": self.eta,
                 "max_von_mises_Pa": self.max_von_mises_Pa, "folder": str(self.folder)}
@@ -78,7 +81,8 @@ def stored_baseline(cfg: Config, out: Path) -> dict | None:
 def baseline_folder(cfg: Config, out_dir: Path) -> Path:
     """``out_dir/../baseline`` when it holds this config's baseline (the layout of
     :func:`flapshell.optimize.reproduce.reproduce`, one baseline per case), else
-    ``out_dir/baseline``."""
+    ``out_dir/baseline``.
+    """
     shared = out_dir.parent / "baseline"
     try:
         found = stored_baseline(cfg, shared) is not None

@@ -41,13 +41,23 @@ from flapshell.io import atomic_write_bytes, csv_bytes, json_bytes, json_roundtr
 from flapshell.mesh import WingMesh, clamped_nodes, wing_mesh
 from flapshell.optimize import figures
 from flapshell.optimize.baseline import (
-    Baseline, Forward, baseline_folder, config_record, default_forward, run_baseline,
+    Baseline,
+    Forward,
+    baseline_folder,
+    config_record,
+    default_forward,
+    run_baseline,
 )
 from flapshell.optimize.checkpoint import design_key, iteration_files, load_iteration
 from flapshell.optimize.driver import MMAResult, run_mma
 from flapshell.optimize.evaluator import (
-    MMAEvaluate, check_solver_tol, default_evaluate, read_evaluations, tolerance_schedule,
-    tolerances_at, with_tolerances,
+    MMAEvaluate,
+    check_solver_tol,
+    default_evaluate,
+    read_evaluations,
+    tolerance_schedule,
+    tolerances_at,
+    with_tolerances,
 )
 from flapshell.optimize.mma import MMASettings
 from flapshell.optimize.problems import Problem, check_case, get_problem, paper_run_settings
@@ -60,7 +70,8 @@ logger = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class OptimizationOutcome:
     """What :func:`optimize_case` produced: the summary (as in summary.json), the driver's
-    result, the optimal thickness (n_el,) m and the run folder."""
+    result, the optimal thickness (n_el,) m and the run folder.
+    """
 
     summary: dict
     result: MMAResult
@@ -73,7 +84,8 @@ class CasePlan:
     """A validated optimization run, before any solve: the configuration (with its case), the
     problem, the folders, the mesh, the bounds (mm), the driver settings, the gradient-solver
     tolerance schedule, the stored problem record of a resume, the number of completed
-    iterations, and the timings of a finished run's summary (kept when a resume does no work)."""
+    iterations, and the timings of a finished run's summary (kept when a resume does no work).
+    """
 
     cfg: Config
     problem: Problem
@@ -103,7 +115,8 @@ def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None
                   mma_overrides: dict | None) -> RunSettings:
     """The driver settings: ``settings``, else the run's stored ones (a resume from ``ckpt``),
     else :func:`~flapshell.optimize.problems.paper_run_settings`; then ``max_iter`` and
-    ``mma_overrides``."""
+    ``mma_overrides``.
+    """
     if settings is None and ckpt is not None:
         settings = stored_settings(ckpt, max_iter)
     settings = replace(settings or paper_run_settings(), max_iter=max_iter)
@@ -127,7 +140,8 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
               baseline: Baseline | None, settings: RunSettings | None, solver_tol: float | None,
               mma_overrides: dict | None) -> CasePlan:
     """Validate the arguments of :func:`optimize_case` against each other and the stored run
-    (ValueError naming what is wrong, before any solve) and read what a resume continues."""
+    (ValueError naming what is wrong, before any solve) and read what a resume continues.
+    """
     case = check_case(case)
     p = get_problem(problem)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
@@ -219,7 +233,8 @@ def _verify(plan: CasePlan, result: MMAResult, thickness: np.ndarray, forward: F
     """The independent forward run of the thickness file as written, at the solver tolerances
     of the optimizer's last evaluation (so that it reproduces its values to
     :data:`~flapshell.optimize.report.VERIFY_TOL`), or its record when this design and config
-    were verified before; its summary and whether it was reused."""
+    were verified before; its summary and whether it was reused.
+    """
     ver_cfg = with_tolerances(plan.cfg, tolerances_at(plan.schedule, result.iterations - 1))
     ver_config = config_record(ver_cfg)
     marker = plan.ckpt / "verification.json"  # reuse on a resume of a finished run
@@ -282,15 +297,16 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         Called with one line of text per stage and per evaluation.
     forward : callable, optional
         ``forward(cfg, thickness_m, out) -> summary`` writing a results folder; default
-        :func:`~flapshell.optimize.baseline.default_forward` (``run_flexible``). Used for the baseline and the verification.
+        :func:`~flapshell.optimize.baseline.default_forward` (``run_flexible``). Used for the
+        baseline and the verification.
     baseline : Baseline, optional
         A baseline of the same config and case (e.g. shared by both problems of a case);
         default: :func:`~flapshell.optimize.baseline.run_baseline` into ``out_dir/baseline``, or the folder beside
         ``out_dir`` (``out_dir/../baseline``, the layout of ``reproduce``) when it holds the
         baseline of this config.
     settings : RunSettings, optional
-        Default: :func:`~flapshell.optimize.problems.paper_run_settings` for a new run, the run's stored (last) settings on
-        a resume; ``max_iter`` replaces its ``max_iter``.
+        Default: :func:`~flapshell.optimize.problems.paper_run_settings` for a new run, the
+        run's stored (last) settings on a resume; ``max_iter`` replaces its ``max_iter``.
     mma_overrides : dict, optional
         :class:`~flapshell.optimize.mma.MMASettings` fields to replace in ``settings``, e.g.
         ``{"asymin": 1e-3}``. On a resume the changed settings apply from the next iteration
@@ -358,7 +374,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     conv = convergence_table(ckpt, p, baseline, plan.schedule)
     names = list(conv)
     atomic_write_bytes(out_dir / "convergence.csv",
-                       csv_bytes(names, [list(r) for r in zip(*(conv[k] for k in names))]))
+                       csv_bytes(names, [list(r) for r in zip(*(conv[k] for k in names), strict=True)]))
 
     # Independent verification: a forward run of the thickness file as written.
     t0 = time.perf_counter()

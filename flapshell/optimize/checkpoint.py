@@ -49,7 +49,8 @@ _INT_COLUMNS = ("iteration", "n_failed")
 
 def design_key(x: np.ndarray) -> str:
     """SHA-1 hex digest of a design's float64 bytes: the key that ties an iteration to its
-    evaluation record."""
+    evaluation record.
+    """
     return hashlib.sha1(np.ascontiguousarray(x, dtype=np.float64).tobytes()).hexdigest()
 
 
@@ -130,7 +131,8 @@ def read_history_rows(out_dir) -> tuple[list[str], list[list[str]]]:
 
 def read_history(out_dir) -> dict[str, np.ndarray]:
     """Columns of ``history.csv`` of a run folder: floats, ``iteration`` and ``n_failed`` as
-    int, ``x_sha1`` as text."""
+    int, ``x_sha1`` as text.
+    """
     header, body = read_history_rows(out_dir)
     cols = {}
     for i, h in enumerate(header):
@@ -146,7 +148,8 @@ def read_history(out_dir) -> dict[str, np.ndarray]:
 
 def prune(out_dir, keep: int = 2) -> list[Path]:
     """Remove all but the last ``keep`` (>= 2) iteration files of a run; a resume and the run's
-    summary need only those (module docstring). Returns the removed paths."""
+    summary need only those (module docstring). Returns the removed paths.
+    """
     if keep < 2:
         raise ValueError(f"keep = {keep!r} must be >= 2 (the summary reads the last two iterations)")
     files = iteration_files(out_dir)

@@ -11,21 +11,37 @@ from __future__ import annotations
 
 import json
 import logging
-import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from flapshell.io import atomic_write_bytes
 from flapshell.optimize.checkpoint import (
-    FORMAT, history_header, history_row, iteration_files, load_iteration, read_history_rows, save_iteration,
+    FORMAT,
+    history_header,
+    history_row,
+    iteration_files,
+    load_iteration,
+    read_history_rows,
+    save_iteration,
     write_history,
 )
-from flapshell.optimize.mma import MMAInfo, MMASettings, MMAState, mma_init, mma_update, scaled_violation, stopping_reason
+from flapshell.optimize.mma import (
+    MMAInfo,
+    MMASettings,
+    MMAState,
+    mma_init,
+    mma_update,
+    scaled_violation,
+    stopping_reason,
+)
 from flapshell.optimize.settings import (
-    RunSettings, read_settings_file, resume_segments, settings_record,
+    RunSettings,
+    read_settings_file,
+    resume_segments,
+    settings_record,
 )
 
 logger = logging.getLogger(__name__)
@@ -269,7 +285,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
 
 def _worse(f0: float, fval, prev: dict, mma: MMASettings, tol: float = 0.0) -> bool:
     """True when ``f0`` exceeds the previous record's objective by more than ``tol`` times its
-    magnitude and both iterates are feasible."""
+    magnitude and both iterates are feasible.
+    """
     f_prev = float(prev["f0"])
     return (f0 > f_prev + tol * abs(f_prev) and scaled_violation(fval, mma) <= mma.feas_tol
             and float(prev["max_violation"]) <= mma.feas_tol)

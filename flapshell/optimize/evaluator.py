@@ -26,7 +26,8 @@ from flapshell.optimize.baseline import Baseline
 from flapshell.optimize.checkpoint import design_key
 from flapshell.optimize.driver import EvaluationFailed
 from flapshell.optimize.problems import Problem, element_mass_gradient, get_problem
-from flapshell.sensitivity import SOLVE_FAILURES, evaluate as adjoint_evaluate
+from flapshell.sensitivity import SOLVE_FAILURES
+from flapshell.sensitivity import evaluate as adjoint_evaluate
 
 logger = logging.getLogger(__name__)
 
@@ -45,13 +46,15 @@ ADJOINT_TOL = 1e-9
 
 def default_evaluate():
     """:func:`flapshell.sensitivity.evaluate`, the adjoint evaluator, with the adjoint tolerance
-    :data:`ADJOINT_TOL`."""
+    :data:`ADJOINT_TOL`.
+    """
     return functools.partial(adjoint_evaluate, tol=ADJOINT_TOL)
 
 
 def check_solver_tol(tol) -> float:
     """A gradient-solver tolerance (``solver_tol`` of
-    :func:`~flapshell.optimize.case.optimize_case`) as a float in (0, 1), or ValueError."""
+    :func:`~flapshell.optimize.case.optimize_case`) as a float in (0, 1), or ValueError.
+    """
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0.0 < tol < 1.0:
         raise ValueError(f"solver_tol = {tol!r} must be a number in (0, 1)")
     return float(tol)
@@ -73,7 +76,8 @@ def tolerance_schedule(cfg: Config, stored: list | None, n_done: int,
     """Solver tolerances of the gradient evaluations by iteration: ``[{"from_iteration",
     "newton_tol", "coupling_tol"}, ...]``. A new run starts at the tighter of ``cfg.solver``'s
     and :data:`GRADIENT_SOLVER_TOL`. A resume keeps the stored last entry unless ``solver_tol``
-    asks for another tolerance, which then applies from iteration ``n_done``."""
+    asks for another tolerance, which then applies from iteration ``n_done``.
+    """
     schedule = [dict(e) for e in stored] if stored else [
         {"from_iteration": 0, "newton_tol": min(cfg.solver.newton_tol, GRADIENT_SOLVER_TOL),
          "coupling_tol": min(cfg.solver.coupling_tol, GRADIENT_SOLVER_TOL)}]
@@ -164,7 +168,8 @@ class MMAEvaluate:
     def _keep_warm_start(self, x: np.ndarray, warm) -> None:
         """Hold ``warm`` for the next evaluation; write it to ``warm_start_dir`` (keeping the
         previous one, which a resume needs if the interruption came before the iteration of
-        ``x`` was written)."""
+        ``x`` was written).
+        """
         self.warm_start = warm
         key, prev = design_key(x), self._warm_key
         self._warm_key = key
@@ -181,7 +186,8 @@ class MMAEvaluate:
         (a checkpoint's last completed iteration), read from ``warm_start_dir`` when that
         evaluation comes (a finished run reads nothing). Where it is not there, the evaluation
         starts cold, with a warning: its iterates then equal the uninterrupted ones within the
-        solver tolerances, not bit for bit."""
+        solver tolerances, not bit for bit.
+        """
         self.warm_start, self._warm_key = None, None
         self._pending_key = design_key(np.asarray(x_mm, dtype=float))
 
@@ -224,6 +230,12 @@ class MMAEvaluate:
         return EvaluationFailed(message)
 
     def __call__(self, x_mm):
+        """``(f0, df0dx, fval, dfdx)`` of the design ``x_mm`` (n,) mm, gradients per mm (class
+        docstring); one record per call goes to ``log_path`` when given.
+
+        A design or gradient of the wrong shape is a ValueError; a failed solve or a non-finite
+        value or gradient raises :class:`~flapshell.optimize.driver.EvaluationFailed`.
+        """
         x = np.array(x_mm, dtype=float)
         if x.shape != (self.n,):
             raise ValueError(f"design has shape {x.shape}; the mesh has {self.n} elements")

@@ -37,7 +37,8 @@ def _save(fig: Figure, path: str | Path) -> None:
 
 def load_run(folder: str | Path) -> dict:
     """``{"history": columns, "steps_per_cycle": int, "chord": m, "summary": dict}`` of a
-    ``flapshell simulate`` results folder."""
+    ``flapshell simulate`` results folder.
+    """
     res = read_results(folder)
     cfg = res["summary"]["config"]
     return {"history": res["history"], "summary": res["summary"],
@@ -125,7 +126,7 @@ def plot_thickness_maps(mesh, designs: Mapping[str, np.ndarray], path: str | Pat
     all_mm = np.concatenate([np.asarray(t, float) * 1e3 for t in designs.values()])
     vmin, vmax = bounds_mm if bounds_mm is not None else (float(all_mm.min()), float(all_mm.max()))
     pc = None
-    for ax, (label, t) in zip(axes, designs.items()):
+    for ax, (label, t) in zip(axes, designs.items(), strict=True):
         t_mm = np.asarray(t, dtype=float) * 1e3
         pc = ax.tripcolor(y * 1e3, x * 1e3, mesh.triangles, facecolors=t_mm, vmin=vmin, vmax=vmax,
                           cmap="viridis", edgecolors="0.3", linewidth=0.15)
@@ -165,11 +166,11 @@ def plot_phase(runs: Mapping[str, Mapping], path: str | Path, title: str = "") -
         h = last_cycle(run["history"], run["steps_per_cycle"])
         b = np.degrees(np.asarray(h["beta"]))
         style = _STYLES.get(label, {})
-        for a, key in zip(ax, ("CT", "CP")):
+        for a, key in zip(ax, ("CT", "CP"), strict=True):
             v = np.asarray(h[key])
             line, = a.plot(np.append(b, b[0]), np.append(v, v[0]), label=label, **style)
             _arrow(a, b, v, line.get_color())
-    for a, key in zip(ax, ("$C_T$", "$C_P$")):
+    for a, key in zip(ax, ("$C_T$", "$C_P$"), strict=True):
         a.set_xlabel(r"flapping angle $\beta$ (deg)")
         a.set_ylabel(key)
         a.grid(alpha=0.3)
@@ -182,7 +183,8 @@ def plot_phase(runs: Mapping[str, Mapping], path: str | Path, title: str = "") -
 def plot_tip_comparison(runs: Mapping[str, Mapping], path: str | Path, title: str = "") -> None:
     """Trailing-edge wingtip over the last cycle (paper Figs. 11, 14): deformational
     out-of-plane displacement ``w / c`` (left) and twist, the rotation about the spanwise body
-    axis, in degrees (right), against t/T."""
+    axis, in degrees (right), against t/T.
+    """
     fig = Figure(figsize=(10, 4))
     ax = fig.subplots(1, 2)
     for label, run in runs.items():

@@ -29,9 +29,9 @@ state is kept outside the returned objects.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
 import logging
 import math
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from scipy.optimize import nnls
@@ -265,7 +265,7 @@ class MMAState:
         return {f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
-    def from_arrays(cls, arrays) -> "MMAState":
+    def from_arrays(cls, arrays) -> MMAState:
         """Inverse of :meth:`to_arrays`; ``arrays`` maps each field name to its array."""
         kw = {}
         for f in fields(cls):
@@ -502,7 +502,7 @@ def solve_subproblem(p0, q0, P, Q, b, low, upp, alpha, beta, a0, a, c, d,
             step = 1.0 / max(1.0, max(float(np.max(rr)) if rr.size else 0.0 for rr in ratios))
             w_old = w
             for _ in range(51):
-                w = [wk + step * dk for wk, dk in zip(w_old, dw)]
+                w = [wk + step * dk for wk, dk in zip(w_old, dw, strict=True)]
                 r_new = _relaxed_kkt(w, epsi, *args)
                 rnew_norm = np.linalg.norm(r_new)
                 if rnew_norm < rnorm:
@@ -532,7 +532,8 @@ def solve_subproblem(p0, q0, P, Q, b, low, upp, alpha, beta, a0, a, c, d,
 def scaled_violation(fval, settings: MMASettings) -> float:
     """``max(0, max_i c_i f_i)`` of the constraint values ``fval`` (m,) scaled by
     ``settings.constraint_scales``; 0 for an unconstrained problem (the ``max_violation`` of
-    :class:`MMAInfo`, compared with ``feas_tol``)."""
+    :class:`MMAInfo`, compared with ``feas_tol``).
+    """
     fval = np.atleast_1d(np.asarray(fval, dtype=float))
     if not fval.size:
         return 0.0
@@ -583,7 +584,8 @@ def kkt_residual(x, y, z, lam, xsi, eta, mu, zet, s, xmin, xmax, df0dx, fval, df
 
 def _stationarity_terms(lam, x, df0dx, dfdx, xmin, xmax):
     """``r`` (stationarity of the Lagrangian) and its weight ``d / sqrt(1 + d^2)`` in
-    :func:`stationarity_residual` at ``lam``, ``d`` the distance to the bound ``-r`` points at."""
+    :func:`stationarity_residual` at ``lam``, ``d`` the distance to the bound ``-r`` points at.
+    """
     r = df0dx + dfdx.T @ lam
     d = np.where(r > 0.0, x - xmin, xmax - x)
     return r, d / np.sqrt(1.0 + d**2)

@@ -11,7 +11,12 @@ import math
 
 from flapshell.optimize.evaluator import GRADIENT_SOLVER_TOL
 from flapshell.optimize.problems import (
-    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, STRESS_LIMIT_PA, PaperRow, describe_active,
+    ACTIVE_TOL,
+    PAPER_TABLE_2,
+    PAPER_TABLE_3,
+    STRESS_LIMIT_PA,
+    PaperRow,
+    describe_active,
 )
 from flapshell.optimize.report import VERIFY_TOL
 from flapshell.optimize.settings import describe_change
@@ -24,7 +29,8 @@ def changes_note(s: dict) -> str:
     """``; gradients at solver tol T from iteration K`` for each change of the run's gradient
     solver tolerance from the default of a new run (the tighter of the config's and
     ``GRADIENT_SOLVER_TOL``), and ``; MMA settings mma.asymin 0.001 from iteration K`` for each
-    recorded change of its MMA settings (empty when neither changed)."""
+    recorded change of its MMA settings (empty when neither changed).
+    """
     sched = s.get("gradient_solver_tolerances") or []
     own = (s.get("config") or {}).get("solver", {}).get("newton_tol")
     default = GRADIENT_SOLVER_TOL if own is None else min(own, GRADIENT_SOLVER_TOL)
@@ -36,6 +42,9 @@ def changes_note(s: dict) -> str:
 
 
 def run_digest(s: dict) -> dict:
+    """The entry of the run summary ``s`` in ``reproduce``'s ``summary.json``: its results and
+    ``verification_agrees``; a failed run's ``s`` unchanged.
+    """
     if "failed" in s:
         return s
     return {k: s[k] for k in ("case", "problem", "baseline", "optimum", "relative_change",
@@ -72,7 +81,8 @@ def _range(vals) -> str:
 
 def paper_checks(runs: dict, cases) -> list[dict]:
     """The paper's findings (section 6 and conclusions 3-6), each judged on the paper's
-    tables and on flapshell's results."""
+    tables and on flapshell's results.
+    """
     ok = {key: s for key, s in runs.items() if "failed" not in s}
     checks = []
 
@@ -281,5 +291,5 @@ def tables_markdown(runs: dict, meta: dict, checks: list[dict]) -> str:
     if failed:
         lines.append(f"- Failed: {', '.join(failed)} (see summary.json for the solver messages).")
     lines += ["", "Why flapshell differs where it does (baseline offset, case 3's power design, the "
-              "stress, convergence): docs/optimize.md, section \"Paper-size runs\"."]
+              "stress, convergence): docs/results.md, section \"Against the paper\"."]
     return "\n".join(lines) + "\n"

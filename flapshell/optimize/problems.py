@@ -78,7 +78,8 @@ def constraint_activity(scaled_value: float, multiplier: float, kkt_tol: float) 
 def describe_active(summary: dict) -> str:
     """The active constraints of an optimization summary in words, e.g. ``"thrust"``, with any
     constraint at its limit that does not bind named after them:
-    ``"thrust; mass at its limit, not binding (multiplier 4.0e-07)"``."""
+    ``"thrust; mass at its limit, not binding (multiplier 4.0e-07)"``.
+    """
     cons = summary.get("constraints", [])
     text = ", ".join(c["name"] for c in cons if c["active"]) or "none"
     loose = [f"{c['name']} at its limit, not binding (multiplier {c['multiplier']:.1e})"

@@ -34,7 +34,8 @@ VERIFY_TOL = 1e-5
 
 def thickness_csv_bytes(cfg: Config, thickness: np.ndarray) -> bytes:
     """``thickness.csv``: element, x_centroid_m, y_centroid_m, thickness_m (exact round trip;
-    readable by :func:`flapshell.io.read_thickness` and ``flapshell simulate --thickness``)."""
+    readable by :func:`flapshell.io.read_thickness` and ``flapshell simulate --thickness``).
+    """
     c = wing_mesh(cfg.wing).element_centroids()
     rows = [[k, float(c[k, 0]), float(c[k, 1]), float(t)] for k, t in enumerate(thickness)]
     return csv_bytes(["element", "x_centroid_m", "y_centroid_m", "thickness_m"], rows)
@@ -48,7 +49,8 @@ def convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, schedule
     (:func:`~flapshell.optimize.mma.stationarity_residual`) beside MMA's ``kkt``, the value
     the stopping test used. The physical values of an iteration are those of its record in
     the evaluation log (found by the design's key); without one they are recovered from the
-    scaled functions."""
+    scaled functions.
+    """
     hist = read_history(ckpt)
     evals = {r["x_sha1"]: r for r in read_evaluations(ckpt / "evaluations.jsonl")
              if not r.get("failed")}
@@ -84,7 +86,8 @@ def convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, schedule
 def design_features(thickness: np.ndarray, cfg: Config) -> dict:
     """Where the material sits: area-weighted mean thickness (mm) of the inner and outer
     quarter of the span (``root_mm``, ``tip_mm``) and of the chord (``leading_edge_mm``,
-    ``trailing_edge_mm``); thickness (n_el,) m."""
+    ``trailing_edge_mm``); thickness (n_el,) m.
+    """
     mesh = wing_mesh(cfg.wing)
     c, a = mesh.element_centroids(), mesh.element_areas()
     t = np.asarray(thickness, dtype=float) * 1e3
@@ -107,7 +110,8 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
                 stationarity: float) -> dict:
     """The content of a run's ``summary.json``: ``result`` of the driver on checkpoint ``ckpt``,
     ``mass_kg`` and ``thickness`` (n_el,) m of its design, ``ver`` the verification run's
-    summary, ``stationarity`` the best-multiplier KKT residual of the last iteration."""
+    summary, ``stationarity`` the best-multiplier KKT residual of the last iteration.
+    """
     last = load_iteration(ckpt, result.iterations - 1)
     prev = load_iteration(ckpt, result.iterations - 2) if result.iterations >= 2 else None
     lam = np.atleast_1d(prev["state_lam"]) if prev is not None else np.full(len(p.constraints),

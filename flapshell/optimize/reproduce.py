@@ -182,7 +182,8 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
 
 def _case_figures(out: Path, case: int, cfg: Config, runs: dict) -> None:
     """The thickness maps of both optima, the phase plots and the wingtip histories of case
-    ``case`` (paper Figs. 9-15)."""
+    ``case`` (paper Figs. 9-15).
+    """
     folder = out / f"case{case}"
     mesh = wing_mesh(cfg.wing)
     designs, histories = {}, {}

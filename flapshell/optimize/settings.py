@@ -96,7 +96,8 @@ class RunSettings:
 
 def settings_record(settings: RunSettings) -> dict:
     """The JSON form of ``settings`` stored in a segment of ``settings.json`` (without
-    ``max_iter``, which may be raised on any resume)."""
+    ``max_iter``, which may be raised on any resume).
+    """
     d = json.loads(json.dumps(settings.to_dict()))
     d.pop("max_iter")
     return d
@@ -104,7 +105,8 @@ def settings_record(settings: RunSettings) -> dict:
 
 def read_settings_file(path: Path) -> tuple[dict, dict, list[dict]]:
     """``settings.json`` as ``(header, bounds, segments)``: ``header`` holds the checkpoint
-    format, ``bounds`` the ``xmin``, ``xmax`` lists."""
+    format, ``bounds`` the ``xmin``, ``xmax`` lists.
+    """
     stored = json.loads(Path(path).read_text())
     header = {"format": stored.get("format")}
     bounds = {k: stored[k] for k in ("xmin", "xmax")}
@@ -120,20 +122,22 @@ def settings_of(segment: dict, max_iter: int) -> RunSettings:
 
 def stored_settings(out_dir, max_iter: int) -> RunSettings | None:
     """The settings of the last segment of the run in ``out_dir`` (those a plain resume
-    continues with), with ``max_iter``; None when ``out_dir`` holds no ``settings.json``."""
+    continues with), with ``max_iter``; None when ``out_dir`` holds no ``settings.json``.
+    """
     path = Path(out_dir) / "settings.json"
     return settings_of(read_settings_file(path)[2][-1], max_iter) if path.is_file() else None
 
 
 def settings_changes(out_dir) -> list[dict]:
     """The recorded settings changes of the run in ``out_dir``, oldest first:
-    ``[{"from_iteration": k, "changed": {"mma.asymin": [0.01, 0.001], ...}}, ...]``."""
+    ``[{"from_iteration": k, "changed": {"mma.asymin": [0.01, 0.001], ...}}, ...]``.
+    """
     path = Path(out_dir) / "settings.json"
     if not path.is_file():
         return []
     segments = read_settings_file(path)[2]
     return [{"from_iteration": b["from_iteration"], "changed": _changed(a, b)}
-            for a, b in zip(segments, segments[1:])]
+            for a, b in zip(segments, segments[1:], strict=False)]
 
 
 def describe_change(change: dict) -> str:

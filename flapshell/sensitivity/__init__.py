@@ -8,7 +8,11 @@ sweeps over the time history), ``evaluate`` (values and gradients of one design)
 """
 
 from flapshell.sensitivity.adjoint import (
-    SweepReport, adjoint_gradients, direct_derivatives, objective_weights, step_relations,
+    SweepReport,
+    adjoint_gradients,
+    direct_derivatives,
+    objective_weights,
+    step_relations,
 )
 from flapshell.sensitivity.evaluate import FUNCTIONS, SOLVE_FAILURES, Evaluation, evaluate, mass_and_gradient
 from flapshell.sensitivity.linearization import AdjointConvergenceError

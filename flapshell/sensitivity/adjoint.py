@@ -87,14 +87,17 @@ class SweepReport:
 
     @property
     def mean_iterations(self) -> float:
+        """Mean GMRES iterations per linear solve (0 without solves)."""
         return float(np.mean(self.linear_iterations)) if self.linear_iterations else 0.0
 
     @property
     def max_iterations(self) -> int:
+        """Most GMRES iterations of one linear solve (0 without solves)."""
         return int(np.max(self.linear_iterations)) if self.linear_iterations else 0
 
     @property
     def max_residual(self) -> float:
+        """Largest relative residual ||A x - b|| / ||b|| of the linear solves (0 without solves)."""
         return float(np.max(self.linear_residuals)) if self.linear_residuals else 0.0
 
 

@@ -17,7 +17,11 @@ import numpy as np
 
 from flapshell.config import Config, ConfigError, with_overrides
 from flapshell.coupling import (
-    CouplingConvergenceError, coefficient_summary, coupled_histories, simulate_coupled, von_mises_summary,
+    CouplingConvergenceError,
+    coefficient_summary,
+    coupled_histories,
+    simulate_coupled,
+    von_mises_summary,
 )
 from flapshell.mesh import wing_mesh
 from flapshell.runtime import setup

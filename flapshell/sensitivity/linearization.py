@@ -40,9 +40,9 @@ from flapshell.aero.biot_savart import (
     segment_normal_influence,
     segment_velocities,
     segment_velocities_jvp,
-    segment_velocity_gradients,
     segment_velocities_vjp,
     segment_velocities_vjp_sets,
+    segment_velocity_gradients,
 )
 from flapshell.aero.lattice import lattice_segments, n_spanwise_segments, panel_geometry, segment_strengths
 from flapshell.aero.uvlm import ring_incidence
@@ -93,7 +93,8 @@ def _far_masks(r: int, ns: int) -> tuple[np.ndarray, np.ndarray]:
 
 class AdjointConvergenceError(RuntimeError):
     """The transposed (adjoint) or forward-mode (direct) linear solve of one time step did not
-    reach its tolerance; ``step`` is the time step, ``residual`` the relative residual reached."""
+    reach its tolerance; ``step`` is the time step, ``residual`` the relative residual reached.
+    """
 
     def __init__(self, step: int, residual: float, iterations: int, tol: float) -> None:
         super().__init__(f"adjoint/direct linear solve of step {step} did not converge: relative "
@@ -130,7 +131,8 @@ class StepState(NamedTuple):
 class StepQuantities(NamedTuple):
     """The per-step quantities the objectives sum, or their weights or tangents: force (3,) N
     on the real wing, aerodynamic power W, strain energy SE and kinetic energy KE (J), damping
-    power PD (W)."""
+    power PD (W).
+    """
 
     force: np.ndarray
     power: float
@@ -304,11 +306,12 @@ class StepLinearization:
 
     def _precond_T(self, z):
         zs, za = self._split(z)
-        return np.concatenate([self.K_lu.solve(zs, trans="T"), sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)])
+        return np.concatenate([self.K_lu.solve(zs, trans="T"),
+                               sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)])
 
     def _chain_full_vjp(self, cot):
         """Cotangents of every chain input, the near-field sums folded back into u, gamma, w0, g0."""
-        bars = dict(zip(CHAIN_INPUTS, (np.asarray(x) for x in self.rel.chain_vjp(self.prim, self.c, cot))))
+        bars = dict(zip(CHAIN_INPUTS, (np.asarray(x) for x in self.rel.chain_vjp(self.prim, self.c, cot)), strict=True))
         nu, ng, nw0, ng0 = self._near_vjp([bars["v_wing"], bars["v_near"], bars["w_near"]])
         bars["u"] = bars["u"] + nu
         bars["gamma"] = bars["gamma"] + ng
@@ -440,7 +443,8 @@ class StepLinearization:
 
     def jvp(self, sdot: StepState, thickness_dot: np.ndarray, stats: SolveStats) -> tuple[StepState, StepQuantities]:
         """Direct method: tangents of s_{i-1} and of the thickness (n_el,) -> tangents of s_i
-        and of the step's quantities."""
+        and of the step's quantities.
+        """
         rel, r, nc, ns = self.rel, self.r, self.rel.nc, self.rel.ns
         if r:
             wfd = self._far_jvp(sdot.W, sdot.Gw, self.stream)
@@ -460,7 +464,7 @@ class StepLinearization:
         du_f, dg = self._split(y)
         du = self._full(du_f)
         dg = dg.reshape(nc, ns)
-        d = dict(zip(CHAIN_OUTPUTS, self._chain_full_jvp([du, dg] + tan0[2:])))
+        d = dict(zip(CHAIN_OUTPUTS, self._chain_full_jvp([du, dg] + tan0[2:]), strict=True))
         qd = rel.quantities_jvp(self.u, self.v, self.thickness, self.c.omega_body, np.asarray(du), np.asarray(d["v"]),
                                 np.asarray(thickness_dot))
         # wake advance

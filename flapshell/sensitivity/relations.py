@@ -28,7 +28,11 @@ import jax
 import jax.numpy as jnp
 
 from flapshell.aero.lattice import (
-    collocation_points, lattice_segments, n_spanwise_segments, panel_geometry, ring_corners,
+    collocation_points,
+    lattice_segments,
+    n_spanwise_segments,
+    panel_geometry,
+    ring_corners,
     segment_strengths,
 )
 from flapshell.aero.uvlm import pressure_method_loads

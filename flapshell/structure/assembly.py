@@ -77,13 +77,20 @@ def validate_thickness(thickness, n_el: int) -> np.ndarray:
     return t
 
 
-def element_data(nodes, triangles, youngs_modulus, poisson_ratio, density) -> ElementData:
-    """Precompute :class:`ElementData` for a mesh (vmapped over elements)."""
-    x_el = jnp.asarray(np.asarray(nodes)[np.asarray(triangles)])
+@jax.jit
+def _element_data(x_el, youngs_modulus, poisson_ratio, density) -> ElementData:
     xl = jax.vmap(cr.local_coordinates)(x_el)
     km1, kb1, mt1, mr3 = jax.vmap(el.local_element_matrices, in_axes=(0, None, None, None))(
         xl, youngs_modulus, poisson_ratio, density)
     return ElementData(x_el, km1, kb1, mt1, mr3)
+
+
+def element_data(nodes, triangles, youngs_modulus, poisson_ratio, density) -> ElementData:
+    """Precompute :class:`ElementData` for a mesh (vmapped over elements, compiled once per
+    mesh size: op by op it costs seconds at the start of every run).
+    """
+    x_el = jnp.asarray(np.asarray(nodes)[np.asarray(triangles)])
+    return _element_data(x_el, float(youngs_modulus), float(poisson_ratio), float(density))
 
 
 def element_dofs(triangles) -> np.ndarray:

@@ -18,11 +18,20 @@ import scipy.sparse.linalg as spla
 
 from flapshell.structure import rotating as rot
 from flapshell.structure.newton import (
-    NewtonConvergenceError, NewtonFactor, NewtonSettings, StepReport, load_derivative, restrict,
+    NewtonConvergenceError,
+    NewtonFactor,
+    NewtonSettings,
+    StepReport,
+    load_derivative,
+    restrict,
     stagnated,
 )
 from flapshell.structure.residuals import (
-    GenAlphaParameters, dynamic_residual, dynamic_tangents, gen_alpha_parameters, motion_residual,
+    GenAlphaParameters,
+    compiled_motion_residual,
+    dynamic_residual,
+    dynamic_tangents,
+    gen_alpha_parameters,
     newmark_update,
 )
 
@@ -55,7 +64,7 @@ def initial_state(model, u0=None, v0=None, t0: float = 0.0, *, frame: rot.FrameM
     v0 = np.zeros((n, 6)) if v0 is None else np.array(v0, dtype=float)
     omega, omega_dot = (np.zeros(3), np.zeros(3)) if frame is None else frame.rates(t0)
     offset = np.zeros(3) if frame is None else np.asarray(frame.offset, dtype=float)
-    r0 = motion_residual(jnp.asarray(u0), jnp.asarray(v0), jnp.zeros((n, 6)), jnp.asarray(model.thickness),
+    r0 = compiled_motion_residual(jnp.asarray(u0), jnp.asarray(v0), jnp.zeros((n, 6)), jnp.asarray(model.thickness),
                          jnp.asarray(_ext_at(external_force, t0, u0)), jnp.asarray(omega),
                          jnp.asarray(omega_dot), jnp.asarray(offset), data=model.data,
                          triangles=model.tri_jax, damping_alpha=model.damping_alpha)
@@ -72,7 +81,8 @@ def _start(state: DynamicState, dt: float, predictor: str) -> np.ndarray:
     iterations for smooth forced motion), "velocity" u + dt v, or "constant" u (the robust
     choice at rho_inf = 1, where the barely-resolved rotary-inertia modes of a thin shell keep
     oscillating accelerations, and for suddenly applied concentrated loads, whose initial
-    acceleration makes the Newmark predictor kinked)."""
+    acceleration makes the Newmark predictor kinked).
+    """
     if predictor == "newmark":
         return state.u + dt * state.v + 0.5 * dt**2 * state.a
     if predictor == "velocity":

@@ -134,7 +134,7 @@ def membrane_stiffness_unit(xl, youngs_modulus, poisson_ratio):
     q0 = jnp.zeros((3, 3))
     k = jnp.zeros((9, 9))
     for p in range(3):
-        b = jax.jacfwd(lambda q: membrane_strain(xl, q, _QP[p]))(q0).reshape(3, 9)
+        b = jax.jacfwd(lambda q, p=p: membrane_strain(xl, q, _QP[p]))(q0).reshape(3, 9)
         k = k + _QW[p] * area * b.T @ d @ b
     bd = jax.jacfwd(lambda q: _membrane_rotation_mismatch(xl, q))(q0).reshape(1, 9)
     shear_modulus = youngs_modulus / (2.0 * (1.0 + poisson_ratio))
@@ -184,7 +184,7 @@ def bending_stiffness_unit(xl, youngs_modulus, poisson_ratio):
     q0 = jnp.zeros((3, 3))
     k = jnp.zeros((9, 9))
     for p in range(3):
-        b = jax.jacfwd(lambda q: dkt_curvature(xl, q, _QP[p]))(q0).reshape(3, 9)
+        b = jax.jacfwd(lambda q, p=p: dkt_curvature(xl, q, _QP[p]))(q0).reshape(3, 9)
         k = k + _QW[p] * area * b.T @ d @ b
     return k
 

@@ -4,8 +4,9 @@ The class holds parameters and precomputed, geometry-only arrays; every physical
 exposes is a pure function in :mod:`~flapshell.structure.assembly`,
 :mod:`~flapshell.structure.corotational`, :mod:`~flapshell.structure.rotating` or
 :mod:`~flapshell.structure.residuals`; the solvers take a model as their first argument
-(:mod:`~flapshell.structure.statics`, :mod:`~flapshell.structure.dynamics`). Thickness is a per-element input (the design variable):
-:meth:`ShellModel.with_thickness` returns a new model that shares the precomputed arrays.
+(:mod:`~flapshell.structure.statics`, :mod:`~flapshell.structure.dynamics`). Thickness is a
+per-element input (the design variable): :meth:`ShellModel.with_thickness` returns a new model
+that shares the precomputed arrays.
 """
 
 from __future__ import annotations
@@ -80,21 +81,25 @@ class ShellModel:
     # -- sizes and maps -------------------------------------------------------------------
     @property
     def n_nodes(self) -> int:
+        """Number of nodes."""
         return self.nodes.shape[0]
 
     @property
     def n_elements(self) -> int:
+        """Number of triangle elements."""
         return self.triangles.shape[0]
 
     @property
     def n_dof(self) -> int:
+        """Number of global DOFs, 6 per node."""
         return 6 * self.n_nodes
 
     @property
     def n_free(self) -> int:
+        """Number of free (not clamped) DOFs."""
         return self.free.size
 
-    def with_thickness(self, thickness) -> "ShellModel":
+    def with_thickness(self, thickness) -> ShellModel:
         """A model identical but for the element thickness (shares precomputed arrays)."""
         return ShellModel(self.nodes, self.triangles, thickness, self.material, self.clamped_dofs,
                           self.damping_alpha, _data=self.data)
@@ -116,7 +121,8 @@ class ShellModel:
     # -- physics ---------------------------------------------------------------------------
     def internal_force(self, d_full) -> np.ndarray:
         """(n_nodes, 6) internal force P(d) (N, and N m per rad of rotation vector)."""
-        return np.asarray(_internal_force_jit(self.data, self.tri_jax, jnp.asarray(d_full), jnp.asarray(self.thickness)))
+        return np.asarray(_internal_force_jit(self.data, self.tri_jax, jnp.asarray(d_full),
+                                              jnp.asarray(self.thickness)))
 
     def tangent_stiffness(self, d_full) -> sp.csc_matrix:
         """(n_free, n_free) AD tangent dP/dd at d (n_nodes, 6)."""

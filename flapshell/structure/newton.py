@@ -126,6 +126,9 @@ class NewtonFactor:
         self.checked = True
 
     def solve(self, r):
+        """The solution x of K x = r; above the backward-error bound, refactored with partial
+        pivoting and solved again (class docstring).
+        """
         x = self.lu.solve(r)
         if not self.checked:
             scale = self.k_norm * np.max(np.abs(x)) + np.max(np.abs(r))
@@ -141,7 +144,8 @@ class NewtonFactor:
 def stagnated(res_hist, scale) -> bool:
     """True when Newton has hit its round-off floor: three iterations without halving the
     residual after it fell below 1e-4 of the force scale (the corotational membrane forces of
-    stiff, nearly rigid elements carry round-off of order eps * E t * size)."""
+    stiff, nearly rigid elements carry round-off of order eps * E t * size).
+    """
     if len(res_hist) < 4 or res_hist[-1] > 1e-4 * scale:
         return False
     r = res_hist[-4:]

@@ -99,5 +99,6 @@ def peak_of(vm) -> tuple[np.ndarray, float, int]:
 
 def peak_von_mises(model, history) -> tuple[np.ndarray, float, int]:
     """Peak over time of the surface von Mises stress of a DOF history (n_t, n_nodes, 6):
-    ``peak_of(von_mises_history(model, history))``."""
+    ``peak_of(von_mises_history(model, history))``.
+    """
     return peak_of(von_mises_history(model, history))

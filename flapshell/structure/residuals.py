@@ -97,6 +97,10 @@ def motion_residual(u, v, a, thickness, f_ext, omega, omega_dot, offset, *, data
     return asm.scatter(re, tri, u.shape[0]) - f_ext
 
 
+#: :func:`motion_residual`, compiled (the initial acceleration of a run, the root reactions).
+compiled_motion_residual = jax.jit(motion_residual)
+
+
 def gen_alpha_residual(u_next, u_n, v_n, a_n, thickness, f_ext, omega, omega_dot, offset, *,
                        data: asm.ElementData, triangles, dt, params: GenAlphaParameters,
                        damping_alpha):

@@ -69,7 +69,8 @@ def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion 
         res_hist = []
         scale = None
         for it in range(max_iter + 1):
-            r, kt_e, p = static_residual_and_tangents(model.data, model.tri_jax, jnp.asarray(d), thickness, lam, omega, offset)
+            r, kt_e, p = static_residual_and_tangents(model.data, model.tri_jax, jnp.asarray(d), thickness, lam,
+                                                      omega, offset)
             r = np.asarray(r)
             if load is None:
                 f = np.zeros_like(d)

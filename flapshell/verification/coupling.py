@@ -1,5 +1,6 @@
 """Verification cases of the aeroelastic coupling (independent references: the in-vacuo shell,
-the rigid-wing lattice, the energy balance from root reactions)."""
+the rigid-wing lattice, the energy balance from root reactions).
+"""
 
 from __future__ import annotations
 
@@ -41,8 +42,7 @@ def work_balance_error(cfg: Config) -> float:
 
 
 def zero_density_difference(spc: int = 40) -> float:
-    """max |u_coupled - u_in_vacuo| / max |w| with rho_air = 0."""
-
+    """Max |u_coupled - u_in_vacuo| / max |w| with rho_air = 0."""
     cfg = coarse_config(spc, flow={"density": 0.0}, solver={"newton_tol": 1e-10})
     r = simulate_coupled(cfg)
     iv = simulate_in_vacuo(cfg)
@@ -52,7 +52,6 @@ def zero_density_difference(spc: int = 40) -> float:
 
 def stiff_wing_vs_rigid(spc: int = 20, factor: float = 20.0) -> dict[str, float]:
     """Last-cycle CT_ave of a wing ``factor`` times thicker and of the rigid wing."""
-
     cfg = coarse_config(spc)
     n_el = 2 * cfg.wing.n_span * cfg.wing.n_chord
     h = coupled_histories(simulate_coupled(cfg, thickness=np.full(n_el, factor * cfg.material.thickness)))
@@ -63,7 +62,8 @@ def stiff_wing_vs_rigid(spc: int = 20, factor: float = 20.0) -> dict[str, float]
 
 def cases(quick: bool = True) -> list[Record]:
     """Coupling verification records (coarse 4 x 2 wing; quick and full alike, the full adds
-    the energy balance at two time steps)."""
+    the energy balance at two time steps).
+    """
     recs = []
     recs.append(Record("coupled, rho_air = 0 vs in-vacuo shell", "max |du| / max |w|", 0.0,
                        zero_density_difference(), 1e-5, "the in-vacuo shell (flapshell.structure)"))

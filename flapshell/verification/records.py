@@ -23,14 +23,17 @@ class Record:
 
     @property
     def rel_error(self) -> float:
+        """|computed - reference| / |reference|, or the absolute error for a zero reference."""
         err = abs(self.computed - self.reference)
         return err / abs(self.reference) if self.reference != 0.0 else err
 
     @property
     def passed(self) -> bool:
+        """Whether ``rel_error <= tolerance``."""
         return bool(self.rel_error <= self.tolerance)
 
     def to_dict(self) -> dict:
+        """The record's fields as a dict, with ``rel_error`` and ``passed`` added."""
         d = asdict(self)
         d["rel_error"] = self.rel_error
         d["passed"] = self.passed

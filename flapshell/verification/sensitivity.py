@@ -19,17 +19,20 @@ EPS = 1e-3
 
 
 def coarse_config() -> Config:
+    """The coarse wing: 2 x 4 panels, one 20-step cycle, Newton and coupling tolerances 1e-12."""
     return with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"n_cycles": 1, "steps_per_cycle": 20},
                           solver={"newton_tol": 1e-12, "coupling_tol": 1e-12})
 
 
 def paper_config() -> Config:
+    """The paper's baseline (16 x 8 panels, 4 cycles of 50 steps) with Newton and coupling
+    tolerances 1e-10.
+    """
     return with_overrides(Config(), solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
 
 
 def fd_check(cfg: Config, h: np.ndarray, seed: int, functions=("CT", "CP"), direct: bool = False) -> dict:
     """Adjoint, finite-difference (and optionally direct) directional derivatives along one direction."""
-
     d = 1e-4 * np.random.default_rng(seed).standard_normal(h.size)
     ev = evaluate(cfg, h, functions=functions, keep_run=direct)
     vp = evaluate(cfg, h + EPS * d, functions=()).values
@@ -46,14 +49,15 @@ def fd_check(cfg: Config, h: np.ndarray, seed: int, functions=("CT", "CP"), dire
 
 
 def cases(quick: bool = True) -> list[Record]:
-
+    """Verification records of the design gradients (module docstring; quick: the coarse wing only)."""
     recs = []
     cfg = coarse_config()
     h = 8e-4 * (1.0 + 0.2 * np.random.default_rng(0).standard_normal(16))
     r = fd_check(cfg, h, seed=3, functions=("CT", "CP", "eta"), direct=True)
     src = "central finite difference of the full coupled run (eps = 1e-3 along |d| ~ 1e-4 m)"
     for f in ("CT", "CP", "eta"):
-        recs.append(Record(f"gradient {f}, coarse 2x4 / 20 steps", "adjoint . d", r[f]["fd"], r[f]["adjoint"], 1e-5, src))
+        recs.append(Record(f"gradient {f}, coarse 2x4 / 20 steps", "adjoint . d", r[f]["fd"], r[f]["adjoint"],
+                           1e-5, src))
     for f in ("CT", "CP"):
         recs.append(Record(f"adjoint vs direct {f}, coarse", "adjoint . d", r[f]["direct"], r[f]["adjoint"], 1e-8,
                            "direct method (paper Eq. 23, forward mode)"))

@@ -41,7 +41,8 @@ BEAM_EIGENVALUES = (3.5160, 22.0345, 61.697)  # clamped-free Euler-Bernoulli: (b
 
 def strip_model(lx, ly, nx, ny, thickness, e, nu, rho, clamp_axis=0, damping=0.0) -> ShellModel:
     """A rectangular strip [0, lx] x [0, ly] of nx x ny quads (two triangles each), clamped
-    along the edge where coordinate ``clamp_axis`` is 0; SI units."""
+    along the edge where coordinate ``clamp_axis`` is 0; SI units.
+    """
     nodes, tri = rectangle_mesh(lx, ly, nx, ny)
     root = nodes_where(nodes, clamp_axis, 0.0)
     model = ShellModel(nodes, tri, thickness, ShellMaterial(e, nu, rho), node_dofs(root), damping_alpha=damping)
@@ -162,7 +163,7 @@ def linear_cantilever(n_length: int, n_width: int) -> dict:
     wdofs = np.array([i for i, g in enumerate(model.free) if g % 6 == 2])
     tip_lo = [model.full_to_free[6 * n + 2] for n in tip[[np.argmin(ys)]]]
     tip_hi = [model.full_to_free[6 * n + 2] for n in tip[[np.argmax(ys)]]]
-    for val, vec in zip(vals, vecs.T):
+    for val, vec in zip(vals, vecs.T, strict=True):
         mv = m @ vec
         frac_w = float(vec[wdofs] @ mv[wdofs] / (vec @ mv))
         twist = abs(vec[tip_lo[0]] - vec[tip_hi[0]]) / max(abs(vec[tip_lo[0]]) + abs(vec[tip_hi[0]]), 1e-300)
@@ -214,7 +215,7 @@ def sze_end_moment(n_length: int = 16, n_width: int = 1, n_steps: int = 40) -> n
     f[tip, 4] = -m_max * wts / wts.sum()
     res = solve_static(model, f, n_steps=n_steps)
     rows = []
-    for lam, d in zip(res.load_factors[1:], res.displacements[1:]):
+    for lam, d in zip(res.load_factors[1:], res.displacements[1:], strict=True):
         mm = lam * m_max
         rows.append([lam, -d[tip, 0].mean(), length - ei / mm * math.sin(mm * length / ei),
                      d[tip, 2].mean(), ei / mm * (1.0 - math.cos(mm * length / ei))])
@@ -284,7 +285,7 @@ def energy_drift(periods: float = 10.0, steps_per_period: int = 40, amplitude: f
     res = simulate(model, n, dt, spectral_radius=1.0, initial=st, predictor="constant")
     mf = model.mass_matrix_full()
     e = np.array([model.strain_energy(u) + outputs.kinetic_energies(model, u, v, mass_full=mf)["total"]
-                  for u, v in zip(res.u, res.v)])
+                  for u, v in zip(res.u, res.v, strict=True)])
     return {"drift": float(np.max(np.abs(e - e[0])) / e[0]), "e0": float(e[0])}
 
 
@@ -377,12 +378,13 @@ def rotating_cantilever_frequency(omega_bar: float = 2.0, n_span: int = 16) -> d
     d = res.displacements[-1]
     kt = model.tangent_stiffness(d)
     mt = model.data.mt1 * jnp.asarray(model.thickness)[:, None, None]
-    ka, _ = jax.vmap(rot.element_frame_matrices, in_axes=(0, None, None))(mt, jnp.array([omega, 0.0, 0.0]), jnp.zeros(3))
+    ka, _ = jax.vmap(rot.element_frame_matrices, in_axes=(0, None, None))(mt, jnp.array([omega, 0.0, 0.0]),
+                                                                           jnp.zeros(3))
     k = (kt + model.pattern.assemble(ka)).toarray()
     m = model.mass_matrix().toarray()
     vals, vecs = sla.eigh(k, m, subset_by_index=[0, 10])
     wdofs = np.array([i for i, g in enumerate(model.free) if g % 6 == 2])
-    for val, vec in zip(vals, vecs.T):
+    for val, vec in zip(vals, vecs.T, strict=True):
         mv = m @ vec
         if vec[wdofs] @ mv[wdofs] / (vec @ mv) > 0.5:
             lam = math.sqrt(val) * length**2 * math.sqrt(rho * h / dflex)
@@ -409,7 +411,7 @@ def cases(quick: bool = True) -> list[Record]:
         lc = linear_cantilever(nl, nw)
         recs.append(Record(f"cantilever plate nu=0 {nl}x{nw}: tip w", "w_tip / (P L^3/3D)", lc["w_ref"], lc["w_tip"],
                            0.01, "Euler-Bernoulli beam, P L^3 / (3 D b)"))
-        for i, (ref, val) in enumerate(zip(BEAM_EIGENVALUES, lc["lambda"])):
+        for i, (ref, val) in enumerate(zip(BEAM_EIGENVALUES, lc["lambda"], strict=True)):
             tol = (0.01, 0.02, 0.05)[i] if (nl, nw) == meshes[-1] else (0.02, 0.05, 0.15)[i]
             recs.append(Record(f"cantilever plate nu=0 {nl}x{nw}: lambda_{i + 1}", "omega a^2 sqrt(rho h/D)", ref,
                                val, tol, "exact clamped-free beam eigenvalues (Blevins, Table 8-1)"))
@@ -440,5 +442,6 @@ def cases(quick: bool = True) -> list[Record]:
                        "rotating bar ODE, analytic (Meirovitch 1967 sec. 5.4)"))
     rc = rotating_cantilever_frequency(2.0, 8 if quick else 32)
     recs.append(Record("rotating cantilever, Omega_bar=2, in-plane spin", "lambda_1", rc["lambda_ref"], rc["lambda"],
-                       0.01 if not quick else 0.02, "Rayleigh-Ritz beam (Hodges & Rutkowski 1981 values) with spin softening"))
+                       0.01 if not quick else 0.02,
+                       "Rayleigh-Ritz beam (Hodges & Rutkowski 1981 values) with spin softening"))
     return recs

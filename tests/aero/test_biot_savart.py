@@ -62,10 +62,12 @@ def test_compiled_kernels_equal_jax_reference(mirror):
     g = rng.normal(size=53)
     nrm = rng.normal(size=(37, 3))
     v = segment_velocities(pts, a, b, g, 1e-3, mirror)
-    v_ref = np.asarray(segment_velocities_jax(jnp.asarray(pts), jnp.asarray(a), jnp.asarray(b), jnp.asarray(g), 1e-3, mirror))
+    v_ref = np.asarray(segment_velocities_jax(jnp.asarray(pts), jnp.asarray(a), jnp.asarray(b), jnp.asarray(g),
+                                              1e-3, mirror))
     np.testing.assert_allclose(v, v_ref, rtol=1e-11, atol=1e-13 * np.abs(v_ref).max())
     A = segment_normal_influence(pts, nrm, a, b, 1e-3, mirror)
-    A_ref = np.asarray(segment_normal_influence_jax(jnp.asarray(pts), jnp.asarray(nrm), jnp.asarray(a), jnp.asarray(b), 1e-3, mirror))
+    A_ref = np.asarray(segment_normal_influence_jax(jnp.asarray(pts), jnp.asarray(nrm), jnp.asarray(a),
+                                                    jnp.asarray(b), 1e-3, mirror))
     np.testing.assert_allclose(A, A_ref, rtol=1e-11, atol=1e-13 * np.abs(A_ref).max())
     np.testing.assert_allclose(A @ g, np.einsum("pk,pk->p", v, nrm), rtol=1e-10, atol=1e-12)
 

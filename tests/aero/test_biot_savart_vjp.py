@@ -1,5 +1,6 @@
 """Derivative kernels of the Biot-Savart sums: compiled VJP/JVP vs JAX AD of the reference
-(round-off) and vs central finite differences of the compiled forward kernels (truncation)."""
+(round-off) and vs central finite differences of the compiled forward kernels (truncation).
+"""
 
 import jax
 import jax.numpy as jnp
@@ -11,11 +12,11 @@ from flapshell.aero.biot_savart import (
     segment_normal_influence,
     segment_normal_influence_jax,
     segment_normal_influence_vjp,
-    segment_velocity_gradients,
     segment_velocities,
     segment_velocities_jax,
     segment_velocities_jvp,
     segment_velocities_vjp,
+    segment_velocity_gradients,
 )
 
 M = np.array([1.0, -1.0, 1.0])
@@ -66,7 +67,7 @@ def test_velocities_vjp_equals_jax_vjp(core, special, mirror):
     ref = pull(jnp.asarray(v_bar))
     got = segment_velocities_vjp(pts, a, b, g, core, mirror, v_bar)
     assert [x.shape for x in got] == [pts.shape, a.shape, b.shape, g.shape]
-    for x, r in zip(got, ref):
+    for x, r in zip(got, ref, strict=True):
         _close(x, r)
     assert np.all(got[3][::7] != 0.0) and np.all(got[1][::7] == 0.0)
 
@@ -82,7 +83,7 @@ def test_normal_influence_vjp_equals_jax_vjp(core, special, mirror):
     ref = pull(jnp.asarray(A_bar))
     got = segment_normal_influence_vjp(pts, nrm, a, b, core, mirror, A_bar)
     assert [x.shape for x in got] == [pts.shape, nrm.shape, a.shape, b.shape]
-    for x, r in zip(got, ref):
+    for x, r in zip(got, ref, strict=True):
         _close(x, r)
 
 
@@ -105,7 +106,8 @@ def test_velocities_jvp_equals_jax_jvp(core, special, mirror):
 def test_velocity_gradients_equal_jax_jacobian(core, special, mirror):
     """segment_velocity_gradients vs the point Jacobian of the reference by jax.jacfwd (each
     point's velocity depends only on that point: the block diagonal), and vs central
-    differences of the compiled forward kernel."""
+    differences of the compiled forward kernel.
+    """
     pts, a, b, g, _, _ = _inputs(7, special)
     v, grad = segment_velocity_gradients(pts, a, b, g, core, mirror)
     assert grad.shape == (pts.shape[0], 3, 3)
@@ -125,8 +127,8 @@ def test_velocity_gradients_equal_jax_jacobian(core, special, mirror):
 
 def _fd_dot(f, x, d, h):
     """Central difference of f along d (a tuple of input directions)."""
-    plus = f(*[xi + h * di for xi, di in zip(x, d)])
-    minus = f(*[xi - h * di for xi, di in zip(x, d)])
+    plus = f(*[xi + h * di for xi, di in zip(x, d, strict=True)])
+    minus = f(*[xi - h * di for xi, di in zip(x, d, strict=True)])
     return (plus - minus) / (2 * h)
 
 
@@ -141,7 +143,7 @@ def test_velocities_vjp_dot_product_finite_differences(mirror):
         d = [rng.normal(size=x.shape) for x in (pts, a, b, g)]
         lhs = np.sum(v_bar * _fd_dot(f, (pts, a, b, g), d, 1e-6))
         bars = segment_velocities_vjp(pts, a, b, g, core, mirror, v_bar)
-        rhs = sum(np.sum(xb * di) for xb, di in zip(bars, d))
+        rhs = sum(np.sum(xb * di) for xb, di in zip(bars, d, strict=True))
         assert rhs == pytest.approx(lhs, rel=1e-7)
         # forward and reverse mode: the same bilinear form at round-off
         _, t = segment_velocities_jvp(pts, a, b, g, core, mirror, *d)
@@ -159,7 +161,7 @@ def test_normal_influence_vjp_dot_product_finite_differences(mirror):
         d = [rng.normal(size=x.shape) for x in (pts, nrm, a, b)]
         lhs = np.sum(A_bar * _fd_dot(f, (pts, nrm, a, b), d, 1e-6))
         bars = segment_normal_influence_vjp(pts, nrm, a, b, core, mirror, A_bar)
-        rhs = sum(np.sum(xb * di) for xb, di in zip(bars, d))
+        rhs = sum(np.sum(xb * di) for xb, di in zip(bars, d, strict=True))
         assert rhs == pytest.approx(lhs, rel=1e-7)
 
 
@@ -179,8 +181,8 @@ def test_vjp_independent_of_thread_blocks(n_p):
                segment_normal_influence_vjp(pts, nrm, a, b, 1e-3, True, A_bar))
     finally:
         nb.set_num_threads(n_threads)
-    for xs, ys in zip(many, one):
-        for x, y in zip(xs, ys):
+    for xs, ys in zip(many, one, strict=True):
+        for x, y in zip(xs, ys, strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-13, atol=1e-14 * max(np.abs(y).max(), 1e-300))
 
 
@@ -222,5 +224,5 @@ def test_sets_vjp_equals_sum_of_set_vjps():
             want[1][sel] += ab
             want[2][sel] += bb
             want[3][sel] += gb
-        for x, y in zip(got, want):
+        for x, y in zip(got, want, strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * np.max(np.abs(y)))

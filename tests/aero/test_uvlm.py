@@ -24,7 +24,8 @@ def test_lifting_line_reference_reproduces_known_limits():
 def test_steady_lift_slope_against_lifting_line_and_converging():
     """Steady flat wing AR = 20: UVLM CL_alpha within 2 % of Prandtl's lifting line (the
     high-AR limit of lifting-surface theory; lifting line overestimates slightly, so the
-    lattice value lies below it) and monotonically converging under panel refinement."""
+    lattice value lies below it) and monotonically converging under panel refinement.
+    """
     ref = va.lifting_line_slope(20.0)
     coarse = va.steady_lift_slope(2, 10, 20.0)
     fine = va.steady_lift_slope(4, 20, 20.0)
@@ -35,7 +36,8 @@ def test_steady_lift_slope_against_lifting_line_and_converging():
 
 def test_steady_lift_slope_low_aspect_ratio_and_force_methods_agree():
     """AR = 4 flat wing: both force methods give the same steady lift (within 1 %), and the
-    induced drag is near the elliptic minimum CL^2/(pi AR) (span efficiency 0.9-1.05)."""
+    induced drag is near the elliptic minimum CL^2/(pi AR) (span efficiency 0.9-1.05).
+    """
     p = va.steady_lift_slope(4, 8, 4.0, "pressure")
     k = va.steady_lift_slope(4, 8, 4.0, "kutta-joukowski")
     assert k == pytest.approx(p, rel=0.01)
@@ -47,7 +49,8 @@ def test_impulsive_start_added_mass_and_wagner():
     """Katz & Plotkin section 13.7: a suddenly started plate gets an impulse equal to the
     added-mass momentum rho pi c^2/4 U alpha per span (within 20 % on this coarse chord, the
     error halving with refinement), then its circulatory lift rises monotonically following
-    Wagner's function (R.T. Jones' approximation) within 3 % at s = 8."""
+    Wagner's function (R.T. Jones' approximation) within 3 % at s = 8.
+    """
     r8 = va.impulsive_start(nc=8, ds=1 / 8, s_ref=20.0)  # time step: half a panel chord
     r4 = va.impulsive_start(nc=4, ds=1 / 4, s_ref=20.0)
     assert r8["impulse_ratio"] == pytest.approx(1.0, rel=0.20)
@@ -61,7 +64,8 @@ def test_plunge_against_theodorsen_and_garrick(method):
     """Harmonic plunge at k = 0.2, h0 = 0.1 c, AR = 16, symmetry-plane section: lift amplitude
     (Theodorsen, NACA Rep. 496) and mean power (Garrick, NACA Rep. 567) within 3 %, mean
     thrust within 12 % (second-order quantity; the pressure method is 9 % high, the
-    Kutta-Joukowski method 6 % low at 40 steps per cycle)."""
+    Kutta-Joukowski method 6 % low at 40 steps per cycle).
+    """
     th = va.plunge_theory(0.2, 0.2)
     p = va.plunge(method, steps_per_cycle=40)
     assert p["CL_amp"] == pytest.approx(th["CL_amp"], rel=0.03)
@@ -79,7 +83,8 @@ def test_theodorsen_function_known_values():
 
 def test_mirror_wing_equals_explicit_full_span():
     """Method of images: half wing + mirror = explicit full span (Kutta-Joukowski loads, free
-    wake), and the full span has no side force."""
+    wake), and the full span has no side force.
+    """
     r = va.mirror_equivalence("kutta-joukowski")
     assert r["rel_diff"] < 1e-9
     assert r["side_over_lift"] < 1e-12

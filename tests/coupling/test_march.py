@@ -1,5 +1,6 @@
 """The aeroelastic march and its steps: energy balance, zero-density limit, sub-iterations,
-Newton retries, warm starts."""
+Newton retries, warm starts.
+"""
 
 import numpy as np
 import pytest
@@ -19,7 +20,8 @@ def _cfg(spc: int, n_cycles: int = 1, **over):
 
 def test_energy_balance_closes_at_40_steps_per_cycle():
     """Work balance (see the slow test below) within 15 % of the input work at 40 steps per
-    cycle on the coarse wing; the error is the time integration's and halves with dt."""
+    cycle on the coarse wing; the error is the time integration's and halves with dt.
+    """
     assert work_balance_error(_cfg(40)) < 0.15
 
 
@@ -29,7 +31,8 @@ def test_energy_balance_of_the_power_parts():
     kinetic-energy rate + damping dissipation. The input power is computed independently
     from the root reactions times the prescribed rotation; the work balance (integrals from
     t = 0) closes to within the time-integration error, which shrinks with the time step
-    (generalized-alpha's numerical dissipation and the quadrature of the power)."""
+    (generalized-alpha's numerical dissipation and the quadrature of the power).
+    """
     e40, e80 = work_balance_error(_cfg(40)), work_balance_error(_cfg(80))
     assert e80 < 0.08
     assert e80 < 0.6 * e40
@@ -40,7 +43,8 @@ def test_zero_air_density_equals_in_vacuo_run():
 
     The two drivers start Newton differently (velocity vs constant predictor), so they agree to
     the Newton tolerance: 1e-10 here. 40 steps per cycle: on this 4 x 2 mesh the in-vacuo
-    Newton without aerodynamic damping failed at 20 steps per cycle before backtracking."""
+    Newton without aerodynamic damping failed at 20 steps per cycle before backtracking.
+    """
     cfg = _cfg(40, flow={"density": 0.0}, solver={"newton_tol": 1e-10})
     r = simulate_coupled(cfg)
     iv = simulate_in_vacuo(cfg)
@@ -52,7 +56,8 @@ def test_zero_air_density_equals_in_vacuo_run():
 
 def test_stiff_wing_reproduces_rigid_wing_coefficients():
     """A wing 20 times thicker (deflection ~ 1/t^2 smaller) gives the rigid wing's lift,
-    thrust and aerodynamic power within 1 % of their amplitudes."""
+    thrust and aerodynamic power within 1 % of their amplitudes.
+    """
     cfg = _cfg(20)
     n_el = 2 * cfg.wing.n_span * cfg.wing.n_chord
     r = simulate_coupled(cfg, thickness=np.full(n_el, 20 * cfg.material.thickness))
@@ -67,7 +72,8 @@ def test_stiff_wing_reproduces_rigid_wing_coefficients():
 def test_sub_iteration_tolerance_tightened_100x_changes_nothing():
     """The converged coupled solution is independent of the sub-iteration tolerance: tightening
     it 100x (1e-6 -> 1e-8) changes the thrust history by less than 1e-5 of its amplitude, and
-    the sub-iterations stay few (paper: typically fewer than 5)."""
+    the sub-iterations stay few (paper: typically fewer than 5).
+    """
     a = coupled_histories(simulate_coupled(_cfg(20)))
     b = coupled_histories(simulate_coupled(_cfg(20, solver={"coupling_tol": 1e-8})))
     amp = np.max(np.abs(a["CT"]))
@@ -78,7 +84,8 @@ def test_sub_iteration_tolerance_tightened_100x_changes_nothing():
 def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
     """A Newton failure from the predictor is retried from u_n, and a second failure with
     damped Newton (an update that doubles the residual norm is halved): same equations, same
-    steps."""
+    steps.
+    """
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10})
     ref = simulate_coupled(cfg)
     orig = dynamics.gen_alpha_step
@@ -96,7 +103,7 @@ def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
     # predictor, u_n (both abandoned early on divergence), damped (run to its limit)
     assert seen == [(10.0, 1e3), (10.0, 1e3), (2.0, None)]
     scale = np.max(np.abs([s.u for s in ref.steps]))
-    for a, b in zip(ref.steps, got.steps):
+    for a, b in zip(ref.steps, got.steps, strict=True):
         assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale
 
     def always(model, state, dt, **kw):
@@ -112,7 +119,8 @@ def test_failed_newton_is_retried_from_u_n_then_damped(monkeypatch):
 def test_loose_first_solve_converges_to_the_same_steps(monkeypatch):
     """A step's first structural solve runs to FIRST_SOLVE_TOL, the solve that precedes the
     accepted state to newton_tol; the steps equal those of fully converged first solves
-    (FIRST_SOLVE_TOL = 0) to the tolerance, with fewer Newton factorizations."""
+    (FIRST_SOLVE_TOL = 0) to the tolerance, with fewer Newton factorizations.
+    """
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
     orig = dynamics.gen_alpha_step
     calls = []
@@ -136,7 +144,7 @@ def test_loose_first_solve_converges_to_the_same_steps(monkeypatch):
         assert tols[0] == first_tol and tols[-1] == 1e-10 and len(tols) >= 2
     assert all(tol == 1e-10 for _, tol, _ in calls)
     scale = np.max(np.abs([s.u for s in full.steps]))
-    for a, b in zip(full.steps, loose.steps):
+    for a, b in zip(full.steps, loose.steps, strict=True):
         assert np.max(np.abs(a.u - b.u)) <= 1e-7 * scale
     ha, hb = coupled_histories(full), coupled_histories(loose)
     assert np.max(np.abs(ha["CT"] - hb["CT"])) <= 1e-7 * np.max(np.abs(ha["CT"]))
@@ -146,7 +154,8 @@ def test_loose_first_solve_converges_to_the_same_steps(monkeypatch):
 def test_warm_start_from_a_nearby_design_converges_to_the_same_steps(monkeypatch):
     """A run started from the trajectory of another design (WarmStart) converges to the same
     steps as a cold run, to the tolerance, with fewer Newton factorizations; from its own
-    design's trajectory it needs fewer still."""
+    design's trajectory it needs fewer still.
+    """
     cfg = coarse_config(20, n_cycles=1, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
     n_el = wing_mesh(cfg.wing).n_elements
     rng = np.random.default_rng(3)
@@ -172,7 +181,7 @@ def test_warm_start_from_a_nearby_design_converges_to_the_same_steps(monkeypatch
     warm, fac_warm = run(h_b, a.warm_start())
     _, fac_self = run(h_b, cold.warm_start())
     scale = np.max(np.abs([s.u for s in cold.steps]))
-    for s_c, s_w in zip(cold.steps, warm.steps):
+    for s_c, s_w in zip(cold.steps, warm.steps, strict=True):
         assert np.max(np.abs(s_c.u - s_w.u)) <= 1e-7 * scale
     hc, hw = coupled_histories(cold), coupled_histories(warm)
     for key in ("CT", "CP"):

@@ -19,8 +19,8 @@ tip (along the chord instead for case 3, as the paper's Fig. 7), so:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 

@@ -8,8 +8,8 @@ import argparse
 import json
 
 import pytest
-
 from fake_physics import FakePhysics
+
 from flapshell.cli.optimize import add_parsers
 from flapshell.structure.newton import NewtonConvergenceError
 
@@ -55,7 +55,8 @@ def test_optimize_command_writes_the_run_folder(tmp_path, coarse, capsys):
 
 def _assert_usage_errors(fp, flag, cases, tmp_path, capsys):
     """Each ``(value, needle)`` of ``flag`` is a usage error (exit 2, ``needle`` in stderr)
-    before any work: no evaluation and no run folder."""
+    before any work: no evaluation and no run folder.
+    """
     calls = fp.calls
     for bad, needle in cases:
         with pytest.raises(SystemExit) as e:
@@ -79,7 +80,8 @@ def test_optimize_command_gradient_solver_tol(tmp_path, coarse, capsys):
 
 def test_optimize_mma_settings_at_a_resume(tmp_path, coarse, capsys):
     """--mma NAME=VALUE on --resume changes the run's MMA settings from the next iteration and
-    the summary records it; bad names and values are usage errors before any work."""
+    the summary records it; bad names and values are usage errors before any work.
+    """
     fp = FakePhysics()
     base = ["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse, "--out",
             str(tmp_path / "run"), "--quiet"]

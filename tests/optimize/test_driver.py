@@ -1,21 +1,30 @@
 """Tests of the MMA driver (flapshell.optimize.driver) and its checkpoint
-(flapshell.optimize.checkpoint, .settings): resume, failures, inputs."""
+(flapshell.optimize.checkpoint, .settings): resume, failures, inputs.
+"""
 
-from dataclasses import replace
 import json
 import logging
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from mma_problems import (
+    BEAM_BOUNDS,
+    BEAM_F_STAR,
+    BEAM_X0,
+    TOY_BOUNDS,
+    TOY_F_STAR,
+    TOY_X0,
+    TOY_X_STAR,
+    beam,
+    beam_x_star,
+    toy,
+)
 
 from flapshell.optimize.checkpoint import FORMAT, design_key, iteration_files, load_iteration, prune, read_history
 from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed, run_mma
-from flapshell.optimize.settings import RunSettings, settings_changes, stored_settings
 from flapshell.optimize.mma import MMASettings, MMAState, mma_update
-from mma_problems import (
-    BEAM_BOUNDS, BEAM_F_STAR, BEAM_X0, TOY_BOUNDS, TOY_F_STAR, TOY_X0, TOY_X_STAR, beam,
-    beam_x_star, toy,
-)
+from flapshell.optimize.settings import RunSettings, settings_changes, stored_settings
 
 
 class Interrupted(BaseException):
@@ -118,7 +127,8 @@ def _checkpoints_equal(dir_a, dir_b, iterations) -> None:
 def test_settings_change_at_a_resume_is_recorded_and_applies_from_there(tmp_path, caplog):
     """A resume with change_settings: the iterations before the change are those of the old
     settings, the step of the first new iteration is MMA's with the new settings from the
-    checkpointed state, the change is recorded, and a later resume is bit for bit again."""
+    checkpointed state, the change is recorded, and a later resume is bit for bit again.
+    """
     old = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=10)
     new = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0, asymin=1e-3, asyincr=1.1),
                       max_iter=10)
@@ -160,7 +170,8 @@ def test_settings_change_at_a_resume_is_recorded_and_applies_from_there(tmp_path
 def test_a_finished_run_continues_only_if_the_changed_settings_reject_its_stop(tmp_path,
                                                                                caplog):
     """A run stopped on the objective-change branch, resumed with f_tol = 0, goes on from its
-    stored state to the KKT stop; a change that its last iterate still satisfies runs nothing."""
+    stored state to the KKT stop; a change that its last iterate still satisfies runs nothing.
+    """
     loose = RunSettings(mma=MMASettings(kkt_tol=1e-8, f_tol=1e-1, x_tol=1.0), max_iter=30)
     first = run_mma(toy, TOY_X0, *TOY_BOUNDS, loose, tmp_path)
     assert first.converged and first.reason.startswith("relative objective change")
@@ -267,7 +278,8 @@ def test_move_regrow_one_keeps_the_reduced_move_limit(tmp_path):
 def test_move_adapt_shrinks_after_a_worse_feasible_objective(tmp_path, caplog):
     """move_adapt: an iteration whose (feasible) objective is worse than the previous one's
     halves the move limit before its step; improving iterations regrow it; without the
-    option the same evaluations keep the full move limit."""
+    option the same evaluations keep the full move limit.
+    """
     def bumped(x):
         f0, df0, fv, dfv = toy(x)
         calls["n"] += 1
@@ -295,7 +307,8 @@ def test_move_adapt_shrinks_after_a_worse_feasible_objective(tmp_path, caplog):
 def test_move_adapt_tol_ignores_a_worsening_below_it(tmp_path):
     """move_adapt_tol: the same bump (5 on an objective of size 1-10) shrinks the move limit
     under a tolerance of 0.01, not under one of 0.9 (a worsening within the evaluations' noise
-    leaves the step alone)."""
+    leaves the step alone).
+    """
     def bumped(x):
         f0, df0, fv, dfv = toy(x)
         calls["n"] += 1
@@ -318,7 +331,8 @@ def test_move_adapt_tol_ignores_a_worsening_below_it(tmp_path):
 
 def test_a_checkpoint_of_another_format_is_refused(tmp_path):
     """A settings.json without this code's checkpoint format (an older one) is refused with a
-    message naming the file and the format, before anything runs."""
+    message naming the file and the format, before anything runs.
+    """
     run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(max_iter=3), tmp_path)
     path = tmp_path / "settings.json"
     stored = json.loads(path.read_text())
@@ -333,7 +347,8 @@ def test_a_checkpoint_of_another_format_is_refused(tmp_path):
 
 def test_a_pruned_checkpoint_resumes_bit_for_bit(tmp_path):
     """With all but the last two iteration files removed (checkpoint.prune), a resume computes
-    what the full checkpoint does: the history and the later iteration files are equal."""
+    what the full checkpoint does: the history and the later iteration files are equal.
+    """
     settings = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=10)
     ref = tmp_path / "ref"
     run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, ref)
@@ -350,7 +365,8 @@ def test_a_pruned_checkpoint_resumes_bit_for_bit(tmp_path):
 
 def test_a_history_one_row_short_is_completed_from_the_last_iteration(tmp_path):
     """An interruption between an iteration file and its history row: the resume takes the
-    row from the file, and the run continues as an uninterrupted one."""
+    row from the file, and the run continues as an uninterrupted one.
+    """
     settings = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=8)
     ref = tmp_path / "ref"
     run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, ref)

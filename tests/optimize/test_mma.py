@@ -9,15 +9,32 @@ objective is biased by about ``epsi`` per complementarity pair), so "optimum" to
 
 import numpy as np
 import pytest
-
-from flapshell.optimize.mma import (
-    MMASettings, MMAState, kkt_residual, mma_init, mma_update, solve_subproblem,
-    stationarity_residual,
-)
-from flapshell.optimize import mma as mma_module
 from mma_problems import (
-    BEAM_BOUNDS, BEAM_C, BEAM_F_STAR, BEAM_X0, BEAM_X_STAR_PUBLISHED, TOY_BOUNDS, TOY_F_STAR,
-    TOY_X0, TOY_X_STAR, beam, beam_x_star, separable_quadratic, solve, toy,
+    BEAM_BOUNDS,
+    BEAM_C,
+    BEAM_F_STAR,
+    BEAM_X0,
+    BEAM_X_STAR_PUBLISHED,
+    TOY_BOUNDS,
+    TOY_F_STAR,
+    TOY_X0,
+    TOY_X_STAR,
+    beam,
+    beam_x_star,
+    separable_quadratic,
+    solve,
+    toy,
+)
+
+from flapshell.optimize import mma as mma_module
+from flapshell.optimize.mma import (
+    MMASettings,
+    MMAState,
+    kkt_residual,
+    mma_init,
+    mma_update,
+    solve_subproblem,
+    stationarity_residual,
 )
 
 
@@ -119,7 +136,8 @@ def test_kkt_residual_zero_at_exact_beam_optimum():
 
 def test_stationarity_residual_finds_the_analytic_multiplier_at_the_beam_optimum():
     """At x* the best multiplier is the analytic lam = 0.0624 x_j^4 / (3 c_j) and the residual
-    vanishes, from any start multiplier; at a design off the optimum it does not."""
+    vanishes, from any start multiplier; at a design off the optimum it does not.
+    """
     xs = beam_x_star()
     _, g, fv, J = beam(xs)
     lam_exact = 0.0624 * xs[0] ** 4 / (3.0 * BEAM_C[0])
@@ -136,7 +154,8 @@ def test_stationarity_residual_finds_the_analytic_multiplier_at_the_beam_optimum
 def test_stopping_rule_accepts_the_residual_with_the_best_multipliers():
     """At the beam optimum x* of a first state (no subproblem multipliers: MMA's residual is
     inf) the best multipliers still make x* a KKT point, so the stopping test holds there and
-    names that residual; 5 % off x* in one segment it does not hold."""
+    names that residual; 5 % off x* in one segment it does not hold.
+    """
     settings = MMASettings()
     xs = beam_x_star()
     f0, g, fv, J = beam(xs)
@@ -153,9 +172,10 @@ def test_stopping_rule_accepts_the_residual_with_the_best_multipliers():
 
 
 def test_stationarity_residual_of_bounds_and_inactive_constraints():
-    """min sum (x_j - t_j)^2 on [0, 1] s.t. sum x <= 10 (slack 9.5): a variable pushed into its
+    """Min sum (x_j - t_j)^2 on [0, 1] s.t. sum x <= 10 (slack 9.5): a variable pushed into its
     bound counts nothing, one pushed away from it counts r^2 d^2 / (1 + d^2); the multiplier
-    trades the stationarity of x1, x2 against complementarity, in closed form here."""
+    trades the stationarity of x1, x2 against complementarity, in closed form here.
+    """
     t = np.array([-0.5, 0.3, 1.4])
     x = np.array([0.0, 0.3, 0.2])  # x0 at its bound (optimal), x1 optimal, x2 not (t2 > 1)
     g = 2 * (x - t)
@@ -222,7 +242,7 @@ def test_newton_reductions_agree(n, m):
          rng.uniform(0.5, 2, n), rng.uniform(0.5, 2, m), 1.3, rng.uniform(0.5, 2, m)]
     d1 = mma_module._newton_direction(w, 1e-3, *args, True)
     d2 = mma_module._newton_direction(w, 1e-3, *args, False)
-    for u, v in zip(d1, d2):
+    for u, v in zip(d1, d2, strict=True):
         np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-12)
 
 

@@ -13,9 +13,9 @@ mmapy's interior-point solver ends at the barrier level ``epsimin = 1e-7`` (hard
 
 import numpy as np
 import pytest
+from mma_problems import BEAM_BOUNDS, BEAM_X0, TOY_BOUNDS, TOY_X0, beam, toy
 
 from flapshell.optimize.mma import MMASettings, mma_init, mma_update
-from mma_problems import BEAM_BOUNDS, BEAM_X0, TOY_BOUNDS, TOY_X0, beam, toy
 
 mmapy = pytest.importorskip("mmapy")
 

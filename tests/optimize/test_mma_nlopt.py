@@ -15,11 +15,18 @@ the closed-form optima in tests/optimize/test_mma.py.
 
 import numpy as np
 import pytest
+from mma_problems import (
+    BEAM_BOUNDS,
+    BEAM_X0,
+    TOY_BOUNDS,
+    TOY_X0,
+    beam,
+    separable_quadratic,
+    solve,
+    toy,
+)
 
 from flapshell.optimize.mma import MMASettings
-from mma_problems import (
-    BEAM_BOUNDS, BEAM_X0, TOY_BOUNDS, TOY_X0, beam, separable_quadratic, solve, toy,
-)
 
 nlopt = pytest.importorskip("nlopt")
 

@@ -11,8 +11,8 @@ import logging
 
 import numpy as np
 import pytest
-
 from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, min_power_optimum
+
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import CouplingConvergenceError
 from flapshell.io import read_thickness
@@ -22,8 +22,14 @@ from flapshell.optimize.checkpoint import load_iteration
 from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed
 from flapshell.optimize.evaluator import MMAEvaluate, read_evaluations
 from flapshell.optimize.problems import (
-    ACTIVE_TOL, PAPER_TABLE_2, PAPER_TABLE_3, constraint_activity, describe_active, get_problem,
-    paper_run_settings, uniform_mass,
+    ACTIVE_TOL,
+    PAPER_TABLE_2,
+    PAPER_TABLE_3,
+    constraint_activity,
+    describe_active,
+    get_problem,
+    paper_run_settings,
+    uniform_mass,
 )
 from flapshell.sensitivity import AdjointConvergenceError
 
@@ -124,7 +130,8 @@ def _read(path):
 def test_an_active_constraint_is_at_its_limit_and_binds():
     """Activity needs the value within ACTIVE_TOL of the limit and a multiplier above the KKT
     tolerance; the numbers are those of results/paper-2026-12-15 case 1 min-power (mass 0.25 % below its
-    limit with multiplier 4e-7, thrust at its limit with multiplier 0.58)."""
+    limit with multiplier 4e-7, thrust at its limit with multiplier 0.58).
+    """
     assert constraint_activity(-2.49e-3, 4.03e-7, 1e-5) == (True, False)
     assert constraint_activity(-5.8e-7, 0.576, 1e-5) == (True, True)
     assert constraint_activity(-0.415, 0.3, 1e-5) == (False, False)  # far from the limit
@@ -236,7 +243,8 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     """A resume with another solver_tol evaluates the next iterations at it (the baseline keeps
     the config's; the verification uses the last evaluation's); the schedule is in
     problem.json, the summary, the evaluation log and convergence.csv, and a later resume
-    without solver_tol keeps it."""
+    without solver_tol keeps it.
+    """
     settings = paper_run_settings(kkt_tol=0.0, f_tol=0.0)
     run = tmp_path / "run"
     fp = FakePhysics()
@@ -300,7 +308,8 @@ def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
 def test_mma_settings_can_change_at_a_resume_and_are_recorded(tmp_path):
     """mma_overrides at a resume: the driver records the change in settings.json, the summary
     lists it, a later resume without overrides keeps the changed settings (so that it is bit
-    for bit), and asking for the old settings again is a second recorded change."""
+    for bit), and asking for the old settings again is a second recorded change.
+    """
     run = tmp_path / "run"
     fp = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", run, max_iter=3, evaluate=fp.evaluate,
@@ -354,9 +363,10 @@ def test_bad_mma_overrides_are_refused_before_any_work(tmp_path, overrides, need
 
 
 def test_a_baseline_beside_the_run_folder_is_reused(tmp_path):
-    """reproduce's layout (case folder with baseline/ and one folder per problem): an optimize
+    """Reproduce's layout (case folder with baseline/ and one folder per problem): an optimize
     call into a problem folder reuses the case's baseline of the same config, and runs its own
-    for another config."""
+    for another config.
+    """
     fp = FakePhysics()
     run_baseline(with_overrides(CFG, case=1), tmp_path / "case1" / "baseline", forward=fp.forward)
     optimize_case(CFG, 1, "max-thrust", tmp_path / "case1" / "max-thrust", max_iter=2,
@@ -386,7 +396,8 @@ def test_resume_of_another_problem_is_refused_before_any_work(tmp_path):
 
 def test_failures_of_an_abandoned_attempt_are_counted_after_a_resume(tmp_path):
     """Five failures in a row make the driver give up; the resumed run's summary counts them
-    from the evaluation log (the history only holds completed iterations)."""
+    from the evaluation log (the history only holds completed iterations).
+    """
     with pytest.raises(OptimizationFailed, match="5 consecutive failed evaluations"):
         optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40,
                       evaluate=FakePhysics(fail_calls={4, 5, 6, 7, 8}).evaluate,

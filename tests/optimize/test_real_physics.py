@@ -110,7 +110,8 @@ def test_resume_with_warm_starts_is_bit_for_bit(tmp_path, coarse_toml, caplog):
     A run interrupted during its second evaluation (the first warm one) and resumed gives the
     uninterrupted run's iterates bit for bit (the trajectory of the last completed iteration
     is read back from checkpoint/warm_start); without that file the resume warns and starts
-    cold, equal to the tolerance."""
+    cold, equal to the tolerance.
+    """
     cfg = Config.from_toml(coarse_toml)
 
     def forward(c, thickness, out):  # the default one without its figures
@@ -178,7 +179,8 @@ def test_resume_in_a_new_process_is_bit_for_bit_real_physics(tmp_path):
     2 iterations by a process that compiled the Numba kernels, resumed to 3 by another that
     loads them from the disk cache, equals an uninterrupted 3-iteration run in every array of
     every checkpoint (the kernels once gave other round-off when loaded; docs/performance.md,
-    "Fast-math flags and the disk cache")."""
+    "Fast-math flags and the disk cache").
+    """
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba_cache")}  # empty: compiles
 
     def child(folder, max_iter, mode):
@@ -192,7 +194,7 @@ def test_resume_in_a_new_process_is_bit_for_bit_real_physics(tmp_path):
              for k in ("resumed", "straight")}
     assert [f.name for f in files["resumed"]] == [f.name for f in files["straight"]]
     assert len(files["resumed"]) == 3
-    for fa, fb in zip(files["resumed"], files["straight"]):
+    for fa, fb in zip(files["resumed"], files["straight"], strict=True):
         a, b = np.load(fa), np.load(fb)
         assert a.files == b.files
         for key in a.files:

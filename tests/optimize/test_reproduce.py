@@ -8,8 +8,8 @@ difference; the paper's values are those of Stanford & Beran (2013), Tables 2 an
 import json
 
 import pytest
-
 from fake_physics import FakePhysics
+
 from flapshell.mesh import clamped_nodes, wing_mesh
 from flapshell.optimize.paper_report import changes_note, tables_markdown
 from flapshell.optimize.problems import PAPER_TABLE_2, PAPER_TABLE_3

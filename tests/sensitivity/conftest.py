@@ -10,7 +10,8 @@ from flapshell.sensitivity import step_relations
 
 def coarse_config(**solver):
     """2 x 4 panels (16 triangles), one cycle of 20 steps, tight solver tolerances (the
-    finite-difference checks need the forward run converged well below the FD step effect)."""
+    finite-difference checks need the forward run converged well below the FD step effect).
+    """
     return with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"n_cycles": 1, "steps_per_cycle": 20},
                           solver={"newton_tol": 1e-12, "coupling_tol": 1e-12, **solver})
 

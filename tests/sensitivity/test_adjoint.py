@@ -16,7 +16,11 @@ import pytest
 from flapshell.config import ConfigError, with_overrides
 from flapshell.mesh import wing_mesh
 from flapshell.sensitivity import (
-    AdjointConvergenceError, adjoint_gradients, direct_derivatives, evaluate, mass_and_gradient,
+    AdjointConvergenceError,
+    adjoint_gradients,
+    direct_derivatives,
+    evaluate,
+    mass_and_gradient,
 )
 
 from .conftest import coarse_config, coarse_thickness
@@ -80,7 +84,8 @@ def test_evaluate_eta_and_mass(coarse_run, gradients, direction, finite_differen
 
 def test_an_unreachable_step_tolerance_raises_adjoint_convergence_error(coarse_run):
     """A step solve that cannot reach its tolerance (1e-30, below round-off) is reported with
-    its step and residual, as the type the optimizer treats as a failed evaluation."""
+    its step and residual, as the type the optimizer treats as a failed evaluation.
+    """
     with pytest.raises(AdjointConvergenceError, match="solve of step") as err:
         adjoint_gradients(coarse_run["run"], ("CT",), tol=1e-30)
     assert err.value.residual > 1e-29 and err.value.tol == 1e-30 and err.value.step >= 0

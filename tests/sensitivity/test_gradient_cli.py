@@ -31,7 +31,8 @@ def test_gradient_command_writes_folder(tmp_path):
 
 def test_gradient_command_bad_input(tmp_path, capsys):
     cfg_file = tmp_path / "kj.toml"
-    cfg_file.write_text(coarse_config().to_toml().replace('force_method = "pressure"', 'force_method = "kutta-joukowski"'))
+    cfg_file.write_text(coarse_config().to_toml().replace('force_method = "pressure"',
+                                                          'force_method = "kutta-joukowski"'))
     rc = main(["gradient", "--config", str(cfg_file), "--out", str(tmp_path / "g"), "--quiet"])
     assert rc == 2
     assert "force_method" in capsys.readouterr().err
@@ -40,7 +41,8 @@ def test_gradient_command_bad_input(tmp_path, capsys):
 
 def test_gradient_command_reports_a_failed_step_solve_as_exit_3(tmp_path, monkeypatch, capsys):
     """An adjoint step solve that misses its tolerance is a failed solve like a Newton one: a
-    one-line error naming the step and residual, exit code 3 (not a traceback)."""
+    one-line error naming the step and residual, exit code 3 (not a traceback).
+    """
     def fails(*args, **kw):
         raise AdjointConvergenceError(91, 1.11e-9, 20, 1e-10)
 

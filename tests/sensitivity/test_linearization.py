@@ -12,7 +12,11 @@ import pytest
 
 from flapshell.aero.lattice import lattice_segments, segment_strengths
 from flapshell.sensitivity.linearization import (
-    SolveStats, StepLinearization, StepQuantities, StepState, lattice_segments_transpose,
+    SolveStats,
+    StepLinearization,
+    StepQuantities,
+    StepState,
+    lattice_segments_transpose,
     segment_strengths_transpose,
 )
 
@@ -50,13 +54,15 @@ def test_step_residuals_vanish_at_converged_state(coarse_run):
         R_a = np.asarray(out[0])
         scale = np.max(np.abs(np.asarray(lin.c.colloc0))) / cfg.dt  # velocity scale
         assert np.max(np.abs(R_a)) < 1e-9 * scale
-        np.testing.assert_allclose(np.asarray(out[1]), run.steps[i].loads_body, rtol=0, atol=1e-10 * np.max(np.abs(run.steps[i].loads_body)))
+        np.testing.assert_allclose(np.asarray(out[1]), run.steps[i].loads_body, rtol=0,
+                                   atol=1e-10 * np.max(np.abs(run.steps[i].loads_body)))
         np.testing.assert_allclose(np.asarray(out[5]), run.steps[i].v, atol=1e-9 * np.max(np.abs(run.steps[i].v)))
 
 
 def test_step_vjp_is_transpose_of_jvp(coarse_run):
     """<s_bar_i, J s_dot> + <w, q_dot> = <J^T (s_bar_i, w), (s_dot, t_dot)> on random
-    directions (t the thickness)."""
+    directions (t the thickness).
+    """
     run, rel = coarse_run["run"], coarse_run["relations"]
     cfg = run.config
     model = run.model
@@ -74,7 +80,7 @@ def test_step_vjp_is_transpose_of_jvp(coarse_run):
         stats = SolveStats([], [])
         s_out, q = lin.jvp(sdot, tdot, stats)
         prev_bar, t_bar, _ = lin.vjp(sbar, w, stats)
-        lhs = sum(np.sum(a * b) for a, b in zip(sbar, s_out)) + float(w.force @ q.force) + sum(
+        lhs = sum(np.sum(a * b) for a, b in zip(sbar, s_out, strict=True)) + float(w.force @ q.force) + sum(
             getattr(w, k) * getattr(q, k) for k in ("power", "SE", "KE", "PD"))
-        rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot)) + float(t_bar @ tdot)
+        rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot, strict=True)) + float(t_bar @ tdot)
         assert lhs == pytest.approx(rhs, rel=1e-8), (i, lhs, rhs)

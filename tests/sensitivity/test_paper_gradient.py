@@ -36,7 +36,8 @@ def test_gradient_at_a_thin_root_design_matches_finite_differences():
     solver tolerance 1e-6 there, the adjoint gave dCT/dt_32 = -146.3 per m, twice the finite
     difference (docs/optimize.md, "Gradient outliers"). Converged to 1e-10 (paper_config), the
     adjoint must match a central difference of the forward runs, +-2e-8 m on element 32, to
-    1e-3 relative."""
+    1e-3 relative.
+    """
     cfg = replace(paper_config(), case=2)
     thickness = read_thickness(THIN_ROOT, 256)
     assert thickness.min() == pytest.approx(0.3e-3, rel=1e-6)

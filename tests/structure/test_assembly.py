@@ -8,7 +8,7 @@ from flapshell.structure.plates import rectangle_mesh
 
 
 def test_sparse_pattern_equals_dense_scatter():
-    """bincount assembly into the fixed CSC pattern equals a dense element loop."""
+    """Bincount assembly into the fixed CSC pattern equals a dense element loop."""
     nodes, tri = rectangle_mesh(1.0, 0.5, 3, 2)
     free, f2f = asm.free_dof_map(nodes.shape[0], np.arange(6))
     pat = asm.SparsePattern(tri, nodes.shape[0], free, f2f)

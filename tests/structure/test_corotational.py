@@ -74,7 +74,7 @@ def test_ad_tangent_matches_central_differences_element():
 
 
 def test_force_derivative_wrt_thickness():
-    """d f_e / d t by AD equals central differences (thickness is the design variable)."""
+    """D f_e / d t by AD equals central differences (thickness is the design variable)."""
     d = jnp.asarray(np.random.default_rng(3).normal(size=(3, 6)) * 0.05)
     g = jax.jacfwd(cr.element_force, argnums=2)(X, d, 0.01, 1e9, 0.3)
     h = 1e-7
@@ -86,7 +86,7 @@ def test_canonical_rotation_vector_same_rotation():
     """Re-expressed rotation vectors represent the same rotation."""
     psi = np.array([[0.0, 5.5, 0.0], [1.0, 0.5, 0.2]])
     out = cr.canonical_rotation_vector(psi)
-    for a, b in zip(psi, out):
+    for a, b in zip(psi, out, strict=True):
         np.testing.assert_allclose(cr.rotation_matrix(jnp.asarray(a)), cr.rotation_matrix(jnp.asarray(b)), atol=1e-13)
     assert np.linalg.norm(out[0]) < np.pi
     np.testing.assert_array_equal(out[1], psi[1])

@@ -23,7 +23,8 @@ def test_divergence_ratio_gives_up_early():
     the first one, and says so; without it the same step runs on (here it even converges: a
     suddenly applied tip load with a long step and no backtracking, whose first update grows
     the residual norm 6400-fold), which is why the coupling uses a large ratio, and never on
-    its last attempt."""
+    its last attempt.
+    """
     model = vs.strip_model(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)
     f = np.zeros((model.n_nodes, 6))
     f[nodes_where(model.nodes, 0, 10.0), 2] = 2.0

@@ -19,7 +19,8 @@ def test_membrane_and_bending_have_exactly_three_rigid_modes():
 
 def test_constant_strain_and_curvature_reproduced_exactly():
     """Single-element patch test: linear u,v (with theta_z = curl/2) and quadratic w give exact
-    constant strains / curvatures at any point (MacNeal & Harder 1985)."""
+    constant strains / curvatures at any point (MacNeal & Harder 1985).
+    """
     x, y = XL[:, 0], XL[:, 1]
     qm = jnp.stack([1e-3 * x + 5e-4 * y, 2e-3 * y, -0.25e-3 * jnp.ones(3)], axis=1)
     a, b, c = 0.5, -0.2, 0.3

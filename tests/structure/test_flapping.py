@@ -19,7 +19,8 @@ def test_short_run_quasi_static_estimate():
     """First 10 steps of the in-vacuo case 1: the flap is far below the first bending frequency
     (~270 rad/s vs 40 rad/s), so the tip deflection stays of the order of the quasi-static
     beam estimate of the Euler load rho t c beta_dd (r0 l^4/8 + 11 l^5/120) / EI (< 10 mm),
-    and the body-frame response is finite, with few Newton iterations."""
+    and the body-frame response is finite, with few Newton iterations.
+    """
     cfg = dataclasses.replace(Config(), time=TimeConfig(steps_per_cycle=50, n_cycles=1))
     res = simulate_in_vacuo(dataclasses.replace(cfg, time=TimeConfig(steps_per_cycle=50, n_cycles=1)))
     assert res.u.shape == (51, 153, 6)

@@ -26,7 +26,8 @@ def test_total_mass():
 
 def test_linear_cantilever_tip_and_frequencies():
     """Cantilever plate, nu = 0: tip deflection P L^3/(3 D b) and beam eigenvalues 3.5160,
-    22.0345, 61.697 (Blevins, Formulas for Natural Frequency, Table 8-1); errors drop with mesh."""
+    22.0345, 61.697 (Blevins, Formulas for Natural Frequency, Table 8-1); errors drop with mesh.
+    """
     coarse, fine = linear_cantilever(8, 1), linear_cantilever(16, 2)
     assert fine["w_tip"] == pytest.approx(fine["w_ref"], rel=1e-3)
     for i, ref in enumerate(BEAM_EIGENVALUES):
@@ -38,7 +39,8 @@ def test_linear_cantilever_tip_and_frequencies():
 def test_strain_energy_of_a_uniform_stretch_is_the_plane_stress_value():
     """u_x = eps x, u_y = 0 on a 2 x 1 plate: constant strain (eps, 0, 0), so the strain
     energy is E eps^2 t A / (2 (1 - nu^2)) (plane stress); the compiled kernel of
-    ShellModel.strain_energy reproduces it (patch test of the membrane part)."""
+    ShellModel.strain_energy reproduces it (patch test of the membrane part).
+    """
     import numpy as np
 
     nodes, tri = rectangle_mesh(2.0, 1.0, 4, 2)

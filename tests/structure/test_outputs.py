@@ -4,14 +4,15 @@ import numpy as np
 import pytest
 
 from flapshell.structure import outputs
-from flapshell.structure.plates import rectangle_mesh
 from flapshell.structure.model import ShellMaterial, ShellModel
+from flapshell.structure.plates import rectangle_mesh
 
 
 def test_rigid_kinetic_energy_of_spinning_plate():
     """Undeformed plate 1 x 0.5 m spinning about x at Omega: T = Omega^2 I_x / 2,
     I_x = m (y^2 + z^2) integral = m b^2 / 3 for y in [0, b] (linear-field consistent mass
-    integrates quadratics exactly)."""
+    integrates quadratics exactly).
+    """
     nodes, tri = rectangle_mesh(1.0, 0.5, 2, 2)
     model = ShellModel(nodes, tri, 1e-3, ShellMaterial(1e9, 0.3, 1000.0))
     z = np.zeros((model.n_nodes, 6))

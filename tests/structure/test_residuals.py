@@ -21,7 +21,8 @@ def test_chung_hulbert_parameters():
 
 def test_dynamic_tangent_matches_jacfwd_of_residual():
     """The assembled Newton matrix equals jax.jacfwd of the pure generalized-alpha residual,
-    with damping, a spinning + accelerating frame (Euler, centrifugal, Coriolis)."""
+    with damping, a spinning + accelerating frame (Euler, centrifugal, Coriolis).
+    """
     model = vs.strip_model(0.3, 0.1, 3, 1, 0.002, 1e9, 0.3, 1000.0, damping=15.0)
     rng = np.random.default_rng(4)
     n = model.n_nodes
@@ -35,14 +36,16 @@ def test_dynamic_tangent_matches_jacfwd_of_residual():
     dt = 1e-3
     coef = jnp.array([*params, dt, model.damping_alpha])
     kt = model.pattern.assemble(residuals.dynamic_tangents(model.data, model.tri_jax, jnp.asarray(u1), jnp.asarray(un),
-                                                            jnp.asarray(vn), jnp.asarray(an), jnp.asarray(model.thickness),
+                                                            jnp.asarray(vn), jnp.asarray(an),
+                                                            jnp.asarray(model.thickness),
                                                             coef, om, omd, off)).toarray()
 
     def res(uf):
-        r = residuals.gen_alpha_residual(model.to_full(uf) if False else jnp.zeros((n, 6)).reshape(-1).at[model.free].set(uf).reshape(n, 6),
-                                       jnp.asarray(un), jnp.asarray(vn), jnp.asarray(an), jnp.asarray(model.thickness),
-                                       jnp.zeros((n, 6)), om, omd, off, data=model.data, triangles=model.tri_jax, dt=dt,
-                                       params=params, damping_alpha=model.damping_alpha)
+        r = residuals.gen_alpha_residual(
+            model.to_full(uf) if False else jnp.zeros((n, 6)).reshape(-1).at[model.free].set(uf).reshape(n, 6),
+            jnp.asarray(un), jnp.asarray(vn), jnp.asarray(an), jnp.asarray(model.thickness),
+            jnp.zeros((n, 6)), om, omd, off, data=model.data, triangles=model.tri_jax, dt=dt,
+            params=params, damping_alpha=model.damping_alpha)
         return r.reshape(-1)[model.free]
 
     jac = np.asarray(jax.jacfwd(res)(jnp.asarray(model.to_free(u1))))
@@ -50,7 +53,7 @@ def test_dynamic_tangent_matches_jacfwd_of_residual():
 
 
 def test_residual_differentiable_wrt_thickness():
-    """jvp of the step residual along a thickness direction equals a central difference."""
+    """Jvp of the step residual along a thickness direction equals a central difference."""
     model = vs.strip_model(0.3, 0.1, 3, 1, 0.002, 1e9, 0.3, 1000.0, damping=5.0)
     n = model.n_nodes
     rng = np.random.default_rng(5)

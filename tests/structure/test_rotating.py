@@ -32,7 +32,8 @@ def test_spinning_bar_radial_stretch():
 
 def test_ritz_reference_reproduces_published_values():
     """The Ritz reference reproduces Hodges & Rutkowski (1981) / Wright et al. (1982):
-    3.5160 (Omega_bar = 0), 3.6816 (1), 4.1373 (2), out-of-plane bending, r0 = 0."""
+    3.5160 (Omega_bar = 0), 3.6816 (1), 4.1373 (2), out-of-plane bending, r0 = 0.
+    """
     assert vs.rotating_beam_ritz(0.0) == pytest.approx(3.5160, abs=2e-4)
     assert vs.rotating_beam_ritz(1.0, softening=False) == pytest.approx(3.6816, abs=2e-4)
     assert vs.rotating_beam_ritz(2.0, softening=False) == pytest.approx(4.1373, abs=2e-4)
@@ -40,7 +41,8 @@ def test_ritz_reference_reproduces_published_values():
 
 def test_rotating_cantilever_in_plane_axis_frequency():
     """Cantilever spinning about an axis in its plane (bending in the plane of rotation):
-    centrifugal stiffening + spin softening vs Ritz, lambda = sqrt(4.1373^2 - 4) = 3.6218."""
+    centrifugal stiffening + spin softening vs Ritz, lambda = sqrt(4.1373^2 - 4) = 3.6218.
+    """
     r = vs.rotating_cantilever_frequency(2.0, 8)
     assert r["lambda"] == pytest.approx(r["lambda_ref"], rel=0.01)
     assert r["lambda"] > 3.516  # stiffening beats softening here

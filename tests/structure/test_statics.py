@@ -2,7 +2,6 @@
 
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ DATA = Path(__file__).resolve().parents[1] / "data" / "sze2004_cantilever_end_sh
 
 def test_sze_end_shear_whole_table():
     """Sze, Liu & Lo (2004) sec. 3.1 cantilever under end shear, 16x1 mesh: the whole table.
-    Reference -U = 3.286, W = 6.698 at P_max (ABAQUS S4R; elastica 3.2894, 6.6996)."""
+    Reference -U = 3.286, W = 6.698 at P_max (ABAQUS S4R; elastica 3.2894, 6.6996).
+    """
     ref = np.loadtxt(DATA, delimiter=",", comments="#", skiprows=6)
     got = vs.sze_end_shear(16, 1)
     np.testing.assert_allclose(got[:, 0], ref[:, 0])
@@ -30,7 +30,7 @@ def test_sze_end_shear_whole_table():
 def test_sze_end_moment_rolls_into_circle():
     """Sze et al. (2004) sec. 3.2: M_max = 2 pi EI/L rolls the strip into a full circle (exact elastica)."""
     rows = vs.sze_end_moment(16, 1, 40)
-    for lam, mu, mu_ex, w, w_ex in rows[9::10]:
+    for _lam, mu, mu_ex, w, w_ex in rows[9::10]:
         assert mu == pytest.approx(mu_ex, abs=0.005 * 12.0)
         assert w == pytest.approx(w_ex, abs=0.005 * 12.0)
     assert np.hypot(rows[-1, 1] - 12.0, rows[-1, 3]) < 1e-3 * 12.0
@@ -50,7 +50,8 @@ def test_newton_failure_reports_step_and_history():
 
 def test_follower_load_auto_jacobian_converges_quadratically():
     """A follower (normal-to-element-0) tip load with the jax.jacfwd load Jacobian: Newton keeps
-    quadratic convergence (the last residual ratios drop fast)."""
+    quadratic convergence (the last residual ratios drop fast).
+    """
     from flapshell.structure.corotational import rotation_matrix
 
     model = vs.strip_model(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)

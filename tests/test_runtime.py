@@ -1,0 +1,105 @@
+"""Process set-up (flapshell.runtime) and the disk caches of compiled code.
+
+Compiled code is cached on disk: Numba's Biot-Savart kernels beside their source
+(``cache=True``, here redirected by ``NUMBA_CACHE_DIR``) and JAX's executables in the flapshell
+cache folder (``FLAPSHELL_CACHE_DIR``). A process that compiles (the first after an install or
+a change of the code) and a later one that loads from the caches must compute the same
+numbers bit for bit, or an optimization checkpointed by the first and resumed by the second is
+not an exact resume. Regression check: two child processes share two empty cache folders; the
+first compiles and writes them, the second only loads. With ``fastmath=True`` the Numba kernels
+were not equal (velocities 5e-16 apart); ``biot_savart.FASTMATH`` leaves out ``reassoc``.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+_CHILD = """
+import sys
+import time
+import numpy as np
+from flapshell.runtime import setup
+setup()
+import jax
+from flapshell.aero import biot_savart as bs
+from flapshell.config import Config, with_overrides
+from flapshell.coupling import simulate_coupled
+
+rng = np.random.default_rng(3)
+P, n = rng.normal(size=(23, 3)), rng.normal(size=(23, 3))
+a, b, g = rng.normal(size=(17, 3)), rng.normal(size=(17, 3)), rng.normal(size=17)
+out = {}
+for m in (False, True):
+    out[f"v{m}"] = bs.segment_velocities(P, a, b, g, 1e-3, mirror=m)
+    out[f"A{m}"] = bs.segment_normal_influence(P, n, a, b, 1e-3, mirror=m)
+    out[f"grad{m}"] = bs.segment_velocity_gradients(P, a, b, g, 1e-3, mirror=m)[1]
+    out[f"jvp{m}"] = bs.segment_velocities_jvp(P, a, b, g, 1e-3, m, n, a, b, g)[1]
+    for k, x in enumerate(bs.segment_velocities_vjp(P, a, b, g, 1e-3, m, n)):
+        out[f"vjp{m}{k}"] = x
+    member = (rng.random(size=(2, 17)) < 0.5).astype(float)
+    for k, x in enumerate(bs.segment_velocities_vjp_sets(P, a, b, g, 1e-3, m, np.stack([n, P]), member)):
+        out[f"sets{m}{k}"] = x
+    for k, x in enumerate(bs.segment_normal_influence_vjp(P, n, a, b, 1e-3, m, rng.normal(size=(23, 17)))):
+        out[f"Avjp{m}{k}"] = x
+cfg = with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"steps_per_cycle": 20, "n_cycles": 1})
+run = simulate_coupled(cfg, thickness=6e-4 * (1.0 + 0.1 * rng.standard_normal(16)))
+out["coupled_u"] = np.array([s.u for s in run.steps])
+out["coupled_gamma"] = np.array([s.gamma for s in run.steps])
+np.savez(sys.argv[1], **out)
+print("CACHE", jax.config.jax_compilation_cache_dir)
+"""
+
+
+def test_compiled_code_loaded_from_the_caches_equals_freshly_compiled(tmp_path):
+    numba_cache, flapshell_cache = tmp_path / "numba", tmp_path / "flapshell"
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(NUMBA_CACHE_DIR=str(numba_cache), FLAPSHELL_CACHE_DIR=str(flapshell_cache))
+    results = []
+    for name in ("compiled", "cached"):
+        path = tmp_path / f"{name}.npz"
+        out = subprocess.run([sys.executable, "-c", _CHILD, str(path)], env=env, check=True,
+                             capture_output=True, text=True)
+        assert f"CACHE {flapshell_cache / 'jax'}" in out.stdout
+        results.append(np.load(path))
+        if name == "compiled":  # the second process can only load what the first wrote
+            assert any(numba_cache.rglob("*.nbc")), "the first process wrote no Numba cache"
+            assert any((flapshell_cache / "jax").iterdir()), "the first process wrote no JAX cache"
+    compiled, cached = results
+    assert sorted(compiled.files) == sorted(cached.files) and len(compiled.files) == 34
+    for key in compiled.files:
+        assert np.array_equal(compiled[key], cached[key]), key
+
+
+_SETUP_CHILD = """
+import os
+from flapshell.runtime import cache_dir, setup
+import jax
+assert not jax.config.jax_enable_x64
+setup()
+setup()  # idempotent
+print(jax.config.jax_enable_x64, jax.config.jax_compilation_cache_dir, cache_dir(), os.environ["OMP_WAIT_POLICY"])
+"""
+
+
+@pytest.mark.parametrize("env_value, expect", [
+    ("none", "None None"),
+    ("{tmp}/c", "{tmp}/c/jax {tmp}/c"),
+])
+def test_setup_switches_on_float64_and_the_cache_folder(tmp_path, env_value, expect):
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "OMP_WAIT_POLICY")}
+    env["FLAPSHELL_CACHE_DIR"] = env_value.format(tmp=tmp_path)
+    out = subprocess.run([sys.executable, "-c", _SETUP_CHILD], env=env, check=True, capture_output=True,
+                         text=True).stdout.split()
+    assert out == ["True", *expect.format(tmp=tmp_path).split(), "PASSIVE"]
+
+
+def test_setup_leaves_a_users_jax_cache_and_thread_policy_alone(tmp_path):
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "mine"), "OMP_WAIT_POLICY": "ACTIVE",
+           "FLAPSHELL_CACHE_DIR": str(tmp_path / "c")}
+    out = subprocess.run([sys.executable, "-c", _SETUP_CHILD], env=env, check=True, capture_output=True,
+                         text=True).stdout.split()
+    # JAX reads its own variable itself; flapshell does not override it
+    assert out == ["True", str(tmp_path / "mine"), str(tmp_path / "c"), "ACTIVE"]
