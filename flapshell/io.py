@@ -196,7 +196,7 @@ def read_thickness(path: str | Path, n_elements: int, lo: float = THICKNESS_RANG
     if not path.is_file():
         raise ValueError(f"thickness file {str(path)!r} does not exist")
     if path.suffix == ".npy":
-        t = np.load(path)
+        thickness = np.load(path)
     else:
         with open(path) as f:
             rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
@@ -206,17 +206,19 @@ def read_thickness(path: str | Path, n_elements: int, lo: float = THICKNESS_RANG
         else:
             rows = [r[-1] for r in rows]
         try:
-            t = np.array([float(x) for x in rows])
+            thickness = np.array([float(x) for x in rows])
         except ValueError as exc:
             raise ValueError(f"thickness file {str(path)!r}: not a number ({exc})") from None
-    t = np.asarray(t, dtype=float).ravel()
-    if t.size != n_elements:
-        raise ValueError(f"thickness file {str(path)!r} has {t.size} values; the mesh has {n_elements} elements")
-    bad = ~np.isfinite(t) | (t < lo) | (t > hi)
+    thickness = np.asarray(thickness, dtype=float).ravel()
+    if thickness.size != n_elements:
+        raise ValueError(f"thickness file {str(path)!r} has {thickness.size} values; "
+                         f"the mesh has {n_elements} elements")
+    bad = ~np.isfinite(thickness) | (thickness < lo) | (thickness > hi)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"thickness of element {k} = {t[k]!r} m is outside the physical range [{lo}, {hi}] m")
-    return t
+        raise ValueError(f"thickness of element {k} = {thickness[k]!r} m is outside the physical range "
+                         f"[{lo}, {hi}] m")
+    return thickness
 
 
 def write_vtk_series(folder: Path, frames: list[dict]) -> None:

@@ -45,16 +45,14 @@ from flapshell.runtime import thread_policy
 
 FOUR_PI = 4.0 * math.pi
 
-# The kernels' fast-math flags: all of LLVM's except ``reassoc``. With ``fastmath=True``
-# (all flags), ``parallel=True`` and ``cache=True``, the kernels loaded from Numba's disk cache
-# gave other round-off than the same kernels compiled in the process (velocities 5e-16 apart;
-# a coupled run's C_T in the 16th digit, so a checkpointed optimization resumed in a later
-# process was not bit for bit when the first process had compiled them). Without
-# ``reassoc`` the two agree bit for bit (tests/aero/test_kernel_cache.py). The inner loops
-# run over independent points or segments, so they vectorize without reassociation; the two
-# VJP kernels, which summed over points inside theirs, store the terms and sum them after it
-# (_row_sums). Cost against all flags: -2 to +13 % per kernel (benchmarks/bench_fastmath.py;
-# docs/performance.md, "Fast-math flags and the disk cache").
+# The kernels' fast-math flags: all of LLVM's except ``reassoc``. With ``reassoc`` (and
+# ``parallel=True``, ``cache=True``) a kernel loaded from Numba's disk cache computes other
+# round-off than the same kernel compiled in the process, so an optimization checkpointed by
+# one process and resumed by another would not be an exact resume; without it the two agree
+# bit for bit (tests/test_runtime.py). The inner loops run over independent points or
+# segments, so they vectorize without reassociation; the two VJP kernels store their
+# per-point terms and sum them after the loop (_row_sums). The cost against all flags is in
+# docs/performance.md, "Fast-math flags and the disk cache".
 FASTMATH = {"nnan", "ninf", "nsz", "arcp", "contract", "afn"}
 
 
@@ -506,8 +504,8 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
-                # The loop over points stores each point's terms, summed after it (_row_sums;
-                # sums inside it would need ``reassoc`` to vectorize: 2.5x slower without).
+                # The loop over points stores each point's terms, summed after it (_row_sums):
+                # sums inside it would need ``reassoc`` to vectorize.
                 for j in range(m):
                     wx, wy, wz = w[0, j], w[1, j], w[2, j]
                     (ux, uy, uz, gpx, gpy, gpz, gax, gay, gaz,

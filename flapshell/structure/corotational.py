@@ -224,8 +224,8 @@ def element_force_tangent_pre(x_nodes, d, thickness, km1, kb1):
     """Internal force (18,) and tangent (18, 18) of one element, the AD Hessian by the chain rule.
 
     Equal (to round-off) to :func:`element_force_pre` and :func:`element_tangent_pre` (the
-    ``jax.jacfwd`` of the force, 18 directions through the whole element), at about 40 % of
-    the flops and a third of the time. With q(d) the local deformational DOFs (18; per node
+    ``jax.jacfwd`` of the force, 18 directions through the whole element), at a fraction of
+    its cost (docs/performance.md, "Structure"). With q(d) the local deformational DOFs (18; per node
     (ubar_i, thetabar_i)), K the local stiffness (t Km1 on the membrane, t^3 Kb1 on the
     bending DOFs) and g = K q:
 

@@ -100,9 +100,8 @@ class NewtonFactor:
 
     The dynamic Newton matrix (tangent + c_a M + gyroscopic/frame blocks) has a symmetric
     pattern and a dominant symmetric positive part, so SuperLU in symmetric mode (minimum
-    degree on A^T + A, diagonal pivots) factors it in about 60 % of the time of the default
-    COLAMD with partial pivoting (in-vacuo wing, 864 DOFs: 2.0 ms against 3.5 ms) with the
-    same backward error (~1e-18). Every solve checks the backward error
+    degree on A^T + A, diagonal pivots) factors it faster than the default COLAMD with partial
+    pivoting, with the same backward error (docs/performance.md, "Structure"). Every solve checks the backward error
     ||K x - r||_inf / (||K||_inf ||x||_inf + ||r||_inf); above 1e-13, or if the diagonal-pivot
     factorization fails, the matrix is refactored with the default (partial pivoting) and the
     solve repeated, so an indefinite or strongly non-symmetric matrix (follower-load
