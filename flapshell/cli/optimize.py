@@ -26,22 +26,29 @@ from flapshell.sensitivity import SOLVE_FAILURES
 FAILED_SOLVES = SOLVE_FAILURES + (OptimizationFailed,)
 
 
+def _run(call):
+    """``(call(), None)``, or ``(None, exit status)`` after one line on stderr: 2 for bad input
+    (a ConfigError or ValueError, raised before any solve), 3 for a failed solve.
+    """
+    try:
+        return call(), None
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None, 2
+    except FAILED_SOLVES as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return None, 3
+
+
 def cmd_optimize(args: argparse.Namespace) -> int:
     """``flapshell optimize``: one of the paper's problems for one case."""
     out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}"
-    try:
-        cfg = build_config(args)
-        res = optimize_case(cfg, args.case, args.problem, out, max_iter=args.max_iter,
-                            resume=args.resume, evaluate=args.evaluate_fn,
-                            progress=reporter(args), forward=args.forward_fn,
-                            solver_tol=args.gradient_solver_tol,
-                            mma_overrides=dict(args.mma) if args.mma else None)
-    except (ConfigError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except FAILED_SOLVES as exc:
-        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 3
+    res, status = _run(lambda: optimize_case(
+        build_config(args), args.case, args.problem, out, max_iter=args.max_iter, resume=args.resume,
+        evaluate=args.evaluate_fn, progress=reporter(args), forward=args.forward_fn,
+        solver_tol=args.gradient_solver_tol, mma_overrides=dict(args.mma) if args.mma else None))
+    if status is not None:
+        return status
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
     print(f"case {s['case']}, {s['problem']} (Eq. {s['equation']}): {s['iterations']} iterations, "
@@ -64,18 +71,12 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``flapshell reproduce``: the eight optimizations, figures and tables.md."""
-    try:
-        cfg = Config.from_toml(args.config) if args.config else None
-        s = reproduce(Path(args.out), quick=args.quick, max_iter=args.max_iter,
-                      evaluate=args.evaluate_fn, forward=args.forward_fn, cfg=cfg,
-                      resume=args.resume, progress=reporter(args),
-                      cases=tuple(args.case) if args.case else CASES)
-    except (ConfigError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except FAILED_SOLVES as exc:
-        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 3
+    s, status = _run(lambda: reproduce(
+        Path(args.out), quick=args.quick, max_iter=args.max_iter, evaluate=args.evaluate_fn,
+        forward=args.forward_fn, cfg=Config.from_toml(args.config) if args.config else None,
+        resume=args.resume, progress=reporter(args), cases=tuple(args.case) if args.case else CASES))
+    if status is not None:
+        return status
     failed = [k for k, v in s["runs"].items() if "failed" in v]
     for ch in s["checks"]:
         verdict = {None: "n/a", True: "agrees", False: "DIFFERS"}[ch["agrees"]]

@@ -368,7 +368,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
         f"kkt = {result.kkt:.3e}")
 
     # Products that do not need the verification run.
-    atomic_write_bytes(out_dir / "thickness.csv", thickness_csv_bytes(cfg, result.x * 1e-3))
+    atomic_write_bytes(out_dir / "thickness.csv", thickness_csv_bytes(plan.mesh, result.x * 1e-3))
     shutil.copyfile(ckpt / "history.csv", out_dir / ".history.csv.tmp")
     os.replace(out_dir / ".history.csv.tmp", out_dir / "history.csv")
     conv = convergence_table(ckpt, p, baseline, plan.schedule)

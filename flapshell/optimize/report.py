@@ -15,7 +15,7 @@ import numpy as np
 
 from flapshell.config import Config
 from flapshell.io import csv_bytes
-from flapshell.mesh import WingMesh, wing_mesh
+from flapshell.mesh import WingMesh
 from flapshell.optimize.baseline import Baseline, config_record
 from flapshell.optimize.checkpoint import design_key, load_iteration, read_history
 from flapshell.optimize.driver import MMAResult
@@ -32,11 +32,11 @@ from flapshell.optimize.settings import RunSettings
 VERIFY_TOL = 1e-5
 
 
-def thickness_csv_bytes(cfg: Config, thickness: np.ndarray) -> bytes:
+def thickness_csv_bytes(mesh: WingMesh, thickness: np.ndarray) -> bytes:
     """``thickness.csv``: element, x_centroid_m, y_centroid_m, thickness_m (exact round trip;
     readable by :func:`flapshell.io.read_thickness` and ``flapshell simulate --thickness``).
     """
-    c = wing_mesh(cfg.wing).element_centroids()
+    c = mesh.element_centroids()
     rows = [[k, float(c[k, 0]), float(c[k, 1]), float(t)] for k, t in enumerate(thickness)]
     return csv_bytes(["element", "x_centroid_m", "y_centroid_m", "thickness_m"], rows)
 
@@ -83,18 +83,17 @@ def convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, schedule
     return cols
 
 
-def design_features(thickness: np.ndarray, cfg: Config) -> dict:
+def design_features(mesh: WingMesh, thickness: np.ndarray) -> dict:
     """Where the material sits: area-weighted mean thickness (mm) of the inner and outer
     quarter of the span (``root_mm``, ``tip_mm``) and of the chord (``leading_edge_mm``,
-    ``trailing_edge_mm``); thickness (n_el,) m.
+    ``trailing_edge_mm``) of the wing ``mesh``; thickness (n_el,) m.
     """
-    mesh = wing_mesh(cfg.wing)
     c, a = mesh.element_centroids(), mesh.element_areas()
-    t = np.asarray(thickness, dtype=float) * 1e3
-    s, q = c[:, 1] / cfg.wing.length, c[:, 0] / cfg.wing.chord
+    thickness_mm = np.asarray(thickness, dtype=float) * 1e3
+    s, q = c[:, 1] / mesh.length, c[:, 0] / mesh.chord
 
     def mean(sel):
-        return float(np.sum(a[sel] * t[sel]) / np.sum(a[sel])) if sel.any() else math.nan
+        return float(np.sum(a[sel] * thickness_mm[sel]) / np.sum(a[sel])) if sel.any() else math.nan
 
     return {"root_mm": mean(s <= 0.25), "tip_mm": mean(s >= 0.75),
             "leading_edge_mm": mean(q <= 0.25), "trailing_edge_mm": mean(q >= 0.75)}
@@ -149,16 +148,16 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
     vm_last = float(ver["max_von_mises_last_cycle_Pa"])
     rel = {k: relative_difference(verified[k], optimizer[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg")}
     xmin, xmax = p.bounds_mm(cfg.case)
-    t_mm = thickness * 1e3
+    thickness_mm = thickness * 1e3
     tol_b = 1e-3 * (xmax - xmin)
     base = {"mass_kg": baseline.mass_kg, "CT_ave": baseline.CT, "CP_ave": baseline.CP,
             "eta": baseline.eta, "max_von_mises_Pa": baseline.max_von_mises_Pa}
     opt = {**{k: verified[k] for k in ("CT_ave", "CP_ave", "eta", "max_von_mises_Pa")},
-           "mass_kg": mass, "thickness_min_mm": float(t_mm.min()),
-           "thickness_max_mm": float(t_mm.max()),
-           "fraction_at_lower_bound": float(np.mean(t_mm <= xmin + tol_b)),
-           "fraction_at_upper_bound": float(np.mean(t_mm >= xmax - tol_b)),
-           "distribution": design_features(thickness, cfg), "x_sha1": design_key(result.x)}
+           "mass_kg": mass, "thickness_min_mm": float(thickness_mm.min()),
+           "thickness_max_mm": float(thickness_mm.max()),
+           "fraction_at_lower_bound": float(np.mean(thickness_mm <= xmin + tol_b)),
+           "fraction_at_upper_bound": float(np.mean(thickness_mm >= xmax - tol_b)),
+           "distribution": design_features(mesh, thickness), "x_sha1": design_key(result.x)}
     return {
         "problem": p.name, "equation": p.equation, "description": p.description,
         "case": cfg.case, "n_design_variables": mesh.n_elements, "bounds_mm": [xmin, xmax],
