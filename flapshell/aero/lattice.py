@@ -137,10 +137,24 @@ def segment_strengths(g: np.ndarray) -> np.ndarray:
     g[i, j-1] - g[i, j] (rings outside the lattice have zero strength).
     """
     xp = array_namespace(g)
-    m, n = g.shape
-    span = xp.pad(g, ((0, 1), (0, 0))) - xp.pad(g, ((1, 0), (0, 0)))
-    chord = xp.pad(g, ((0, 0), (1, 0))) - xp.pad(g, ((0, 0), (0, 1)))
+    span = pad_zeros(g, 0, 1, 0, 0) - pad_zeros(g, 1, 0, 0, 0)
+    chord = pad_zeros(g, 0, 0, 1, 0) - pad_zeros(g, 0, 0, 0, 1)
     return xp.concatenate([span.ravel(), chord.ravel()])
+
+
+def pad_zeros(x, top: int, bottom: int, left: int, right: int):
+    """``x`` (m, n, ...) with ``top``/``bottom`` zero rows and ``left``/``right`` zero columns
+    added: ``numpy.pad`` with zeros on the first two axes, by concatenation (a fraction of
+    numpy.pad's cost on the small arrays of a lattice). NumPy or JAX.
+    """
+    xp = array_namespace(x)
+    if top or bottom:
+        z = xp.zeros((1,) + x.shape[1:], dtype=x.dtype)
+        x = xp.concatenate([z] * top + [x] + [z] * bottom, axis=0)
+    if left or right:
+        z = xp.zeros((x.shape[0], 1) + x.shape[2:], dtype=x.dtype)
+        x = xp.concatenate([z] * left + [x] + [z] * right, axis=1)
+    return x
 
 
 def incidence_matrix(m: int, n: int) -> np.ndarray:

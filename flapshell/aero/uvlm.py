@@ -33,6 +33,7 @@ from flapshell.aero.lattice import (
     incidence_matrix,
     lattice_segments,
     n_spanwise_segments,
+    pad_zeros,
     panel_geometry,
     ring_corners,
     segment_strengths,
@@ -184,10 +185,9 @@ def _corners_transpose(F_R: np.ndarray) -> np.ndarray:
 
 def _centres_transpose(F_c):
     """Transpose of the panel-centre map (mean of the four corners): panel -> node forces."""
-    xp = array_namespace(F_c)
     q = 0.25 * F_c
-    return (xp.pad(q, ((0, 1), (0, 1), (0, 0))) + xp.pad(q, ((1, 0), (0, 1), (0, 0)))
-            + xp.pad(q, ((0, 1), (1, 0), (0, 0))) + xp.pad(q, ((1, 0), (1, 0), (0, 0))))
+    return (pad_zeros(q, 0, 1, 0, 1) + pad_zeros(q, 1, 0, 0, 1)
+            + pad_zeros(q, 0, 1, 1, 0) + pad_zeros(q, 1, 0, 1, 0))
 
 
 def _segment_midpoint_transpose(F_seg: np.ndarray, nc: int, ns: int) -> np.ndarray:
