@@ -20,7 +20,7 @@ from tqdm import tqdm
 from flapshell import __version__
 from flapshell.aero.lattice import ring_corners
 from flapshell.aero.march import AeroHistory, aero_params, coefficients, flapping_motion, last_cycle_average, march
-from flapshell.config import Config, ConfigError
+from flapshell.config import Config, ConfigError, with_overrides
 from flapshell.coupling import (
     coefficient_summary,
     coupled_histories,
@@ -255,15 +255,27 @@ def _te_corners(P: np.ndarray) -> np.ndarray:
     return ring_corners(P)[-1]
 
 
+#: Newton and coupling tolerance of the forward runs of a finite-difference check: there the values
+#: are converged to about 1e-13 relative, far below the change a step of ``fd_step`` makes (about
+#: 1e-6 of C_T), so the difference measures the gradient and not the solver (at 1e-6 without the
+#: final Newton update, the solver's own noise was a large part of such a change).
+FD_SOLVER_TOL = 1e-10
+
+
 def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "CP", "eta", "mass"), thickness=None,
-                 check_fd: int = 0, fd_step: float = 1e-3, seed: int = 0, progress: bool = False) -> dict[str, Any]:
+                 check_fd: int = 0, fd_step: float = 1e-3, seed: int = 0, progress: bool = False,
+                 fd_solver_tol: float = FD_SOLVER_TOL) -> dict[str, Any]:
     """Values and adjoint design gradients of ``functions`` for ``thickness`` (paper section 3, Fig. 7).
 
     Writes (atomically) ``gradient.csv`` (element, centroid x and y in m, d function / d
     thickness per m for each function), ``summary.json`` (function values, wall times of the
     forward run and of the adjoint, linear-solve iterations; with ``check_fd = K`` the
     comparison with central finite differences along K seeded random directions d,
-    |d_e| ~ 1e-4 m, thickness +/- fd_step d) and ``gradient_maps.png`` (Fig. 7 style, per mm).
+    |d_e| ~ 1e-4 m, thickness +/- fd_step d, whose forward runs converge to ``fd_solver_tol``
+    (the tighter of it and the config's) so that the difference is the gradient's and not the
+    solvers') and ``gradient_maps.png`` (Fig. 7 style, per mm). The adjoint gradient is that of
+    the config's own solver tolerances: the check measures the gradient a run at those
+    settings gives.
     Returns the summary.
     """
     setup()
@@ -273,6 +285,8 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
         raise ConfigError(f"--function {bad[0]!r} is not one of {FUNCTIONS}")
     if check_fd < 0:
         raise ConfigError(f"check_fd = {check_fd} must be >= 0")
+    if not 0.0 < fd_solver_tol < 1.0:
+        raise ConfigError(f"fd_solver_tol = {fd_solver_tol!r} must lie in (0, 1)")
     check_gradient_config(cfg)
     mesh = wing_mesh(cfg.wing)
     thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
@@ -301,11 +315,13 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
     }
     if check_fd:
         rng = np.random.default_rng(seed)
+        fd_tol = min(fd_solver_tol, cfg.solver.newton_tol, cfg.solver.coupling_tol)
+        fd_cfg = with_overrides(cfg, solver={"newton_tol": fd_tol, "coupling_tol": fd_tol})
         checks = []
         for k in range(check_fd):
             d = 1e-4 * rng.standard_normal(mesh.n_elements)
-            vp = evaluate(cfg, thickness + fd_step * d, functions=()).values
-            vm = evaluate(cfg, thickness - fd_step * d, functions=()).values
+            vp = evaluate(fd_cfg, thickness + fd_step * d, functions=()).values
+            vm = evaluate(fd_cfg, thickness - fd_step * d, functions=()).values
             row = {"direction": k, "seed": seed, "step": fd_step}
             for f in functions:
                 adj = float(ev.gradients[f] @ d)
@@ -315,8 +331,14 @@ def run_gradient(cfg: Config, out: str | Path | None = None, functions=("CT", "C
             checks.append(row)
         summary["finite_difference_check"] = {
             "directions": checks,
+            "step": fd_step,
+            "solver_tolerance": fd_tol,
+            "gradient_solver_tolerance": {"newton_tol": cfg.solver.newton_tol,
+                                          "coupling_tol": cfg.solver.coupling_tol},
             "description": f"central differences of the full coupled run along {check_fd} seeded random "
-                           f"directions d (|d_e| ~ 1e-4 m), thickness +/- {fd_step:g} d",
+                           f"directions d (|d_e| ~ 1e-4 m), thickness +/- {fd_step:g} d, forward runs "
+                           f"at Newton and coupling tolerance {fd_tol:g}; the adjoint gradient at the "
+                           f"config's tolerances",
         }
     if out is not None:
         cent = mesh.element_centroids()

@@ -38,7 +38,11 @@ def cmd_gradient(args: argparse.Namespace) -> int:
         print(f"{k:>14}: {v:.6g}")
     print(f"{'forward':>14}: {summary['forward_time_s']:.1f} s, adjoint {summary['adjoint_time_s']:.1f} s "
           f"({summary['linear_solve']['iterations_mean']:.1f} GMRES iterations per step and function)")
-    for row in summary.get("finite_difference_check", {}).get("directions", []):
+    check = summary.get("finite_difference_check")
+    if check:
+        print(f"{'FD check':>14}: central differences, step {check['step']:g} of a random direction, "
+              f"forward runs at solver tolerance {check['solver_tolerance']:g}")
+    for row in (check or {}).get("directions", []):
         errs = ", ".join(f"{f} {row[f]['relative_error']:.1e}" for f in functions)
         print(f"{'FD check':>14}: direction {row['direction']}: relative error {errs}")
     print(f"results written to {args.out}")

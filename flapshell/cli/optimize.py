@@ -128,9 +128,10 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     o.add_argument("--out", metavar="DIR", help="run folder (default results/optimize/case<N>-<problem>)")
     o.add_argument("--gradient-solver-tol", type=open_unit_float("--gradient-solver-tol"),
                    metavar="TOL",
-                   help="Newton and coupling tolerance of the gradient evaluations, in (0, 1) "
-                        "(default: the tighter of the config's and 1e-8; on --resume, the run's; "
-                        "another value applies from the next iteration and is recorded)")
+                   help="Newton tolerance of the gradient evaluations, in (0, 1), their coupling "
+                        "tolerance 1/100 of it (default: the tighter of the config's and 1e-8; on "
+                        "--resume, the run's; another value applies from the next iteration and is "
+                        "recorded)")
     o.add_argument("--mma", type=_mma_setting, action="append", metavar="NAME=VALUE",
                    help="replace an MMA setting of the run (repeatable), e.g. asymin=1e-3 "
                         "(flapshell.optimize.mma.MMASettings; on --resume, from the next "

@@ -31,12 +31,18 @@ from flapshell.sensitivity import evaluate as adjoint_evaluate
 
 logger = logging.getLogger(__name__)
 
-#: Newton and coupling tolerance of the gradient evaluations of a new run (unless the config's
-#: are tighter or ``solver_tol`` is given). At thin-root designs the default 1e-6 leaves the
-#: converged states of ill-conditioned bending modes inaccurate enough to make gradients wrong
-#: by a factor of two; 1e-8 agrees with 1e-10 and with central differences there, for a
-#: forward run about 1.2-1.4x as long as at 1e-6 (docs/optimize.md, "Gradient outliers").
+#: Newton tolerance of the gradient evaluations of a new run (unless the config's is tighter or
+#: ``solver_tol`` is given); their coupling tolerance is :data:`COUPLING_TOL_RATIO` times it.
+#: The adjoint differentiates the converged equations of every step, so the gradients need
+#: the states converged far below what the values need: at thin-root designs, whose bending
+#: modes are badly conditioned, the sub-iterations' last loads and the structural state must
+#: agree closely (docs/optimize.md, "Gradient outliers").
 GRADIENT_SOLVER_TOL = 1e-8
+#: The coupling tolerance of the gradient evaluations as a fraction of their Newton tolerance:
+#: with both at 1e-8 the gradient at a thin-root design of case 2 was 6e-4 off a 1e-12
+#: reference (warm-started), with the coupling at 1e-10 1e-5 off, for a forward run 10 %
+#: longer (docs/optimize.md, "Gradient outliers").
+COUPLING_TOL_RATIO = 1e-2
 #: Relative residual of the adjoint's per-step linear solves in the optimization evaluations
 #: (:func:`default_evaluate`; the adjoint's own default is 1e-10). The gradients at 1e-9 agree
 #: with those at 1e-10 far below the Newton tolerance of the states they are taken at, with
@@ -74,20 +80,24 @@ def tolerances_at(schedule: list[dict], iteration: int) -> dict:
 def tolerance_schedule(cfg: Config, stored: list | None, n_done: int,
                         solver_tol: float | None) -> list[dict]:
     """Solver tolerances of the gradient evaluations by iteration: ``[{"from_iteration",
-    "newton_tol", "coupling_tol"}, ...]``. A new run starts at the tighter of ``cfg.solver``'s
-    and :data:`GRADIENT_SOLVER_TOL`. A resume keeps the stored last entry unless ``solver_tol``
-    asks for another tolerance, which then applies from iteration ``n_done``.
+    "newton_tol", "coupling_tol"}, ...]``. A new run starts at the Newton tolerance of the
+    tighter of ``cfg.solver``'s and :data:`GRADIENT_SOLVER_TOL`, with the coupling tolerance
+    the tighter of ``cfg.solver``'s and :data:`COUPLING_TOL_RATIO` times that. A resume keeps
+    the stored last entry unless ``solver_tol`` asks for another Newton tolerance (the
+    coupling tolerance follows by the ratio), which then applies from iteration ``n_done``.
     """
+    def entry_for(newton_tol: float, coupling_tol: float, k: int) -> dict:
+        ratio = float(f"{COUPLING_TOL_RATIO * newton_tol:.12g}")  # 1e-11, not 1.0000000000000001e-11
+        return {"from_iteration": k, "newton_tol": newton_tol, "coupling_tol": min(coupling_tol, ratio)}
+
     schedule = [dict(e) for e in stored] if stored else [
-        {"from_iteration": 0, "newton_tol": min(cfg.solver.newton_tol, GRADIENT_SOLVER_TOL),
-         "coupling_tol": min(cfg.solver.coupling_tol, GRADIENT_SOLVER_TOL)}]
+        entry_for(min(cfg.solver.newton_tol, GRADIENT_SOLVER_TOL), cfg.solver.coupling_tol, 0)]
     if solver_tol is None:
         return schedule
-    tol = float(solver_tol)
     last = schedule[-1]
-    if (last["newton_tol"], last["coupling_tol"]) == (tol, tol):
+    entry = entry_for(float(solver_tol), 1.0, int(n_done))
+    if (last["newton_tol"], last["coupling_tol"]) == (entry["newton_tol"], entry["coupling_tol"]):
         return schedule
-    entry = {"from_iteration": int(n_done), "newton_tol": tol, "coupling_tol": tol}
     if last["from_iteration"] == n_done:  # no iteration ran with the previous entry
         schedule[-1] = entry
     else:

@@ -27,7 +27,7 @@ CITATION = ('B. Stanford and P. Beran, "Optimal thickness distributions of aeroe
 
 def changes_note(s: dict) -> str:
     """``; gradients at solver tol T from iteration K`` for each change of the run's gradient
-    solver tolerance from the default of a new run (the tighter of the config's and
+    (Newton) solver tolerance from the default of a new run (the tighter of the config's and
     ``GRADIENT_SOLVER_TOL``), and ``; MMA settings mma.asymin 0.001 from iteration K`` for each
     recorded change of its MMA settings (empty when neither changed).
     """

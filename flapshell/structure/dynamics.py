@@ -157,6 +157,9 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         if scale is None:
             scale = max(nr, float(np.linalg.norm(model.to_free(f))), float(np.max(part_norms)), 1e-300)
         if nr <= max(newton.tol * scale, newton.atol) or stagnated(res_hist, scale):
+            if newton.final_update and lu is not None:
+                u = u + model.to_full(lu.solve(-rf))
+                it += 1
             break
         if it == newton.max_iter:
             raise NewtonConvergenceError(step_index, it, res_hist)

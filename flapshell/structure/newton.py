@@ -61,6 +61,15 @@ class NewtonSettings:
     divergence_ratio : None (run to ``max_iter``), or give up as soon as a residual norm
         exceeds this multiple of the first one (> 1), so that a caller with a better fallback
         does not spend ``max_iter`` iterations on a divergence.
+    final_update : once the residual test passes, apply one more Newton update with the last
+        factorization (one back substitution, no new tangent). The test measures one norm of a
+        residual that mixes forces and moments of a badly conditioned thin shell, so a residual
+        below the tolerance can leave the soft bending modes much less converged than the
+        stiff ones; the Newton update does not depend on that scaling and removes the error of
+        every mode to second order (to first order with a modified Newton factorization), at
+        the cost of one back substitution (its measured effect on C_T and C_P:
+        docs/structure.md, "Solvers"). Without a factorization (the start already met the
+        tolerance) there is nothing to apply.
     """
 
     tol: float = 1e-6
@@ -71,6 +80,7 @@ class NewtonSettings:
     max_backtracks: int = 6
     backtrack_growth: float = 10.0
     divergence_ratio: float | None = None
+    final_update: bool = True
 
     def __post_init__(self) -> None:
         if not self.tol > 0.0 or not self.atol >= 0.0:

@@ -50,7 +50,7 @@ def test_optimize_command_writes_the_run_folder(tmp_path, coarse, capsys):
     rc = run(["optimize", "--case", "1", "--problem", "min-power", "--max-iter", "31",
               "--config", coarse, "--out", str(out), "--quiet", "--resume"], fp)
     assert rc == 0
-    assert set(fp.tolerances) == {(1e-8, 1e-8)}  # GRADIENT_SOLVER_TOL, tighter than the config's
+    assert set(fp.tolerances) == {(1e-8, 1e-10)}  # GRADIENT_SOLVER_TOL and 1/100 of it for the coupling
 
 
 def _assert_usage_errors(fp, flag, cases, tmp_path, capsys):
@@ -71,7 +71,7 @@ def test_optimize_command_gradient_solver_tol(tmp_path, coarse, capsys):
     rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "2",
               "--config", coarse, "--out", str(tmp_path / "run"), "--quiet",
               "--gradient-solver-tol", "1e-9"], fp)
-    assert rc == 0 and fp.tolerances == [(1e-9, 1e-9)] * 2
+    assert rc == 0 and fp.tolerances == [(1e-9, 1e-11)] * 2
     _assert_usage_errors(fp, "--gradient-solver-tol", (
         ("2", "--gradient-solver-tol must lie in (0, 1), got 2"),
         ("tight", "--gradient-solver-tol must be a number, got 'tight'")), tmp_path, capsys)

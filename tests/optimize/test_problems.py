@@ -250,14 +250,15 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     fp = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", run, max_iter=3, evaluate=fp.evaluate,
                   forward=fp.forward, settings=settings)
-    assert fp.tolerances == [(1e-8, 1e-8)] * 3  # GRADIENT_SOLVER_TOL, tighter than CFG's 1e-6
+    # GRADIENT_SOLVER_TOL, tighter than CFG's 1e-6, with the coupling at COUPLING_TOL_RATIO of it
+    assert fp.tolerances == [(1e-8, 1e-10)] * 3
     fp2 = FakePhysics()
     res = optimize_case(CFG, 1, "max-thrust", run, max_iter=5, resume=True, evaluate=fp2.evaluate,
                         forward=fp2.forward, settings=settings, solver_tol=1e-10)
-    assert fp2.tolerances == [(1e-10, 1e-10)] * 2
-    assert fp2.forward_tolerances == [(1e-10, 1e-10)]  # the verification, as the evaluations
-    expected = [{"from_iteration": 0, "newton_tol": 1e-8, "coupling_tol": 1e-8},
-                {"from_iteration": 3, "newton_tol": 1e-10, "coupling_tol": 1e-10}]
+    assert fp2.tolerances == [(1e-10, 1e-12)] * 2
+    assert fp2.forward_tolerances == [(1e-10, 1e-12)]  # the verification, as the evaluations
+    expected = [{"from_iteration": 0, "newton_tol": 1e-8, "coupling_tol": 1e-10},
+                {"from_iteration": 3, "newton_tol": 1e-10, "coupling_tol": 1e-12}]
     assert res.summary["gradient_solver_tolerances"] == expected
     assert json.loads((run / "checkpoint" / "problem.json").read_text())[
         "gradient_solver_tolerances"] == expected
@@ -266,7 +267,7 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
     fp3 = FakePhysics()
     optimize_case(CFG, 1, "max-thrust", run, max_iter=6, resume=True, evaluate=fp3.evaluate,
                   forward=fp3.forward, settings=settings)
-    assert fp3.tolerances == [(1e-10, 1e-10)]
+    assert fp3.tolerances == [(1e-10, 1e-12)]
     # A resume of the finished run that asks for another tolerance runs no iteration: the
     # last evaluation's tolerance still applies, and the verification is reused.
     fp4 = FakePhysics()
@@ -274,10 +275,10 @@ def test_gradient_solver_tolerance_can_change_at_a_resume_and_is_recorded(tmp_pa
                        forward=fp4.forward, settings=settings, solver_tol=1e-9).summary
     assert fp4.calls == 0 and fp4.forward_calls == 0
     assert s4["gradient_solver_tolerances"][-1] == {"from_iteration": 6, "newton_tol": 1e-9,
-                                                    "coupling_tol": 1e-9}
+                                                    "coupling_tol": 1e-11}
     recs = read_evaluations(run / "checkpoint" / "evaluations.jsonl")
     assert [(r["newton_tol"], r["coupling_tol"]) for r in recs] == (
-        [(1e-8, 1e-8)] * 3 + [(1e-10, 1e-10)] * 3)
+        [(1e-8, 1e-10)] * 3 + [(1e-10, 1e-12)] * 3)
     assert s4["verification"]["agrees"]
 
 
@@ -285,18 +286,19 @@ def test_a_new_run_with_a_gradient_solver_tolerance_and_bad_values(tmp_path):
     fp = FakePhysics()
     res = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=2, evaluate=fp.evaluate,
                         forward=fp.forward, solver_tol=1e-9)
-    assert fp.tolerances == [(1e-9, 1e-9)] * 2
-    assert fp.forward_tolerances == [(1e-6, 1e-6), (1e-9, 1e-9)]  # baseline, verification
+    assert fp.tolerances == [(1e-9, 1e-11)] * 2
+    assert fp.forward_tolerances == [(1e-6, 1e-6), (1e-9, 1e-11)]  # baseline, verification
     assert res.summary["gradient_solver_tolerances"] == [
-        {"from_iteration": 0, "newton_tol": 1e-9, "coupling_tol": 1e-9}]
-    # A config tighter than GRADIENT_SOLVER_TOL keeps its own tolerances (and baseline).
+        {"from_iteration": 0, "newton_tol": 1e-9, "coupling_tol": 1e-11}]
+    # A config tighter than GRADIENT_SOLVER_TOL keeps its own Newton tolerance (and baseline),
+    # and its coupling tolerance where that is tighter than COUPLING_TOL_RATIO of it.
     fp = FakePhysics()
-    tight = with_overrides(CFG, solver={"newton_tol": 1e-10, "coupling_tol": 1e-10})
+    tight = with_overrides(CFG, solver={"newton_tol": 1e-10, "coupling_tol": 1e-13})
     res = optimize_case(tight, 1, "max-thrust", tmp_path / "tight", max_iter=2,
                         evaluate=fp.evaluate, forward=fp.forward)
-    assert fp.tolerances == [(1e-10, 1e-10)] * 2
+    assert fp.tolerances == [(1e-10, 1e-13)] * 2
     assert res.summary["gradient_solver_tolerances"] == [
-        {"from_iteration": 0, "newton_tol": 1e-10, "coupling_tol": 1e-10}]
+        {"from_iteration": 0, "newton_tol": 1e-10, "coupling_tol": 1e-13}]
     for bad in (0.0, 1.0, -1e-8, True, "1e-8"):
         fp = FakePhysics()
         with pytest.raises(ValueError, match=r"solver_tol = .* must be a number in \(0, 1\)"):

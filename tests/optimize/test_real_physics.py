@@ -45,10 +45,10 @@ from flapshell.runs import run_flexible
 @pytest.fixture
 def coarse_toml(tmp_path):
     path = tmp_path / "coarse.toml"
-    # solver tolerances at GRADIENT_SOLVER_TOL, the evaluations' own, so that the baseline and
-    # the verification run converge as tightly as the evaluations
+    # solver tolerances at the evaluations' own (GRADIENT_SOLVER_TOL and COUPLING_TOL_RATIO
+    # of it), so that the baseline and the verification run converge as tightly as they do
     path.write_text("[wing]\nn_span = 8\nn_chord = 4\n[time]\nsteps_per_cycle = 30\n"
-                    "n_cycles = 1\n[solver]\nnewton_tol = 1e-8\ncoupling_tol = 1e-8\n")
+                    "n_cycles = 1\n[solver]\nnewton_tol = 1e-8\ncoupling_tol = 1e-10\n")
     return path
 
 

@@ -22,9 +22,11 @@ def test_gradient_command_writes_folder(tmp_path):
     assert data.shape == (16, 5)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["functions"] == ["CT", "mass"]
-    row = summary["finite_difference_check"]["directions"][0]
+    check = summary["finite_difference_check"]
+    row = check["directions"][0]
     assert row["CT"]["relative_error"] < 1e-5
     assert row["mass"]["relative_error"] < 1e-8
+    assert check["solver_tolerance"] == 1e-12 and check["step"] == 1e-3  # the config's, tighter
     assert (out / "gradient_maps.png").stat().st_size > 0
     assert np.all(np.isfinite(data))
 
@@ -52,3 +54,18 @@ def test_gradient_command_reports_a_failed_step_solve_as_exit_3(tmp_path, monkey
     rc = main(["gradient", "--config", str(cfg_file), "--out", str(tmp_path / "g"), "--quiet"])
     assert rc == 3
     assert "solve of step 91 did not converge: relative residual 1.11e-09" in capsys.readouterr().err
+
+
+def test_the_finite_difference_check_measures_the_gradient_at_default_tolerances():
+    """At the default solver tolerances (1e-6) the adjoint gradient is checked against central
+    differences of forward runs converged to FD_SOLVER_TOL (1e-10), so the figure is the
+    gradient's error, not the solvers' noise: agreement to 1e-4 (measured about 1e-7 for C_T
+    and 4e-6 for C_P on this coarse wing).
+    """
+    cfg = coarse_config(newton_tol=1e-6, coupling_tol=1e-6)
+    check = runs.run_gradient(cfg, functions=("CT", "CP"), check_fd=1)["finite_difference_check"]
+    assert check["solver_tolerance"] == runs.FD_SOLVER_TOL == 1e-10
+    assert check["gradient_solver_tolerance"] == {"newton_tol": 1e-6, "coupling_tol": 1e-6}
+    row = check["directions"][0]
+    for f in ("CT", "CP"):
+        assert row[f]["relative_error"] < 1e-4, (f, row[f])
