@@ -12,16 +12,27 @@ leaves a torn file or a half-written folder:
 
 :func:`json_default` converts NumPy values and paths for :func:`json.dumps`;
 :func:`read_results` reads a results folder back and :func:`read_thickness` a thickness file.
+
+Failures say where and what to do: a file that cannot be read as what it should hold raises
+:class:`DamagedFileError` (a ValueError naming the file and the remedy; :func:`read_json`), a
+write that fails raises :class:`WriteError` (an OSError naming the file; the previous file or
+folder is left as it was). A results folder whose writer was killed leaves its hidden
+temporary folder behind; the next :func:`results_folder` beside it removes it.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
+import glob
 import io
 import json
+import logging
 import os
+import re
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,8 +41,55 @@ from typing import Any
 import meshio
 import numpy as np
 
+log = logging.getLogger(__name__)
+
 #: Physical range (m) of an element thickness read from a file.
 THICKNESS_RANGE_M = (1e-6, 0.05)
+
+
+class DamagedFileError(ValueError):
+    """A file a run reads cannot be read as what it should hold (truncated, overwritten,
+    missing a field). ``path``: the file, ``problem``: what is wrong, ``remedy``: what to do;
+    the message says all three.
+    """
+
+    def __init__(self, path: str | Path, problem: str, remedy: str):
+        self.path, self.problem, self.remedy = Path(path), problem, remedy
+        super().__init__(f"{path} {problem}; {remedy}")
+
+
+class WriteError(OSError):
+    """A file or folder could not be written (permission, full disk, ...); what was there
+    before is unchanged. ``path``: the file or folder.
+    """
+
+    def __init__(self, path: str | Path, exc: OSError):
+        self.path = Path(path)
+        reason = exc.strerror or str(exc)
+        super().__init__(exc.errno or errno.EIO, f"cannot write {path}: {reason}; what was there before is "
+                                                  "unchanged")
+
+    def __str__(self) -> str:
+        return self.strerror
+
+
+def read_json(path: str | Path, required: Sequence[str] = (), remedy: str = "restore it or start again") -> dict:
+    """The JSON object in ``path`` with at least the keys ``required``; a missing, truncated or
+    overwritten file raises :class:`DamagedFileError` naming it and ``remedy``.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DamagedFileError(path, "does not exist", remedy) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DamagedFileError(path, f"is not a readable JSON file ({exc})", remedy) from None
+    if not isinstance(data, dict):
+        raise DamagedFileError(path, f"holds a JSON {type(data).__name__}, not an object", remedy)
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise DamagedFileError(path, f"lacks {', '.join(missing)}", remedy)
+    return data
 
 
 def json_default(x: Any) -> Any:
@@ -65,17 +123,34 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     as it was.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        _remove_stale(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-{os.getpid()}-")
+    except OSError as exc:
+        raise WriteError(path, exc) from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, WriteError):
+            raise WriteError(path, exc) from exc
         raise
+
+
+def replace_file(tmp: str | Path, path: str | Path) -> None:
+    """Move the finished file ``tmp`` onto ``path`` (atomic: ``path`` is the old or the new
+    file); on failure ``tmp`` is removed and :class:`WriteError` raised.
+    """
+    try:
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise WriteError(path, exc) from exc
 
 
 def atomic_savez(path: str | Path, arrays: Mapping[str, Any]) -> None:
@@ -89,26 +164,49 @@ def append_line(path: str | Path, record: Any) -> None:
     """Append ``record`` as one JSON line to ``path`` and flush it to disk (a log that an
     interruption can only cut at its last line).
     """
-    with open(path, "a") as fh:
-        fh.write(json.dumps(record, default=json_default) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
+    line = (json.dumps(record, default=json_default) + "\n").encode()
+    try:
+        with open(path, "a+b") as fh:
+            end = fh.seek(0, os.SEEK_END)
+            if end:  # a torn last line is ended first, so that it cannot swallow this record
+                fh.seek(end - 1)
+                if fh.read(1) != b"\n":
+                    line = b"\n" + line
+            fh.write(line)  # append mode: at the end, wherever the read left the position
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        raise WriteError(path, exc) from exc
 
 
 def read_lines(path: str | Path) -> list[dict]:
     """The records of a JSON-lines file written by :func:`append_line` (none if it does not
-    exist); a torn last line, from an interruption, is skipped.
+    exist); a line that is not a JSON object (a torn last line, from an interruption, or
+    garbage) is skipped, with a warning for any but the last.
     """
     path = Path(path)
     if not path.is_file():
         return []
-    out = []
-    for line in path.read_text().splitlines():
+    out, bad = [], []
+    lines = path.read_text(errors="replace").splitlines()
+    for k, line in enumerate(lines):
         try:
-            out.append(json.loads(line))
+            record = json.loads(line)
         except json.JSONDecodeError:
-            continue
+            record = None
+        if isinstance(record, dict):
+            out.append(record)
+        elif k < len(lines) - 1:
+            bad.append(k + 1)
+    if bad and (str(path), tuple(bad)) not in _SKIPPED_LINES:  # said once per process
+        _SKIPPED_LINES.add((str(path), tuple(bad)))
+        which = ", ".join(map(str, bad[:10])) + (", ..." if len(bad) > 10 else "")
+        log.warning("%s: %s", path, f"line {which} is not a record and was skipped" if len(bad) == 1
+                    else f"lines {which} are not records and were skipped")
     return out
+
+
+_SKIPPED_LINES: set[tuple[str, tuple[int, ...]]] = set()
 
 
 def csv_bytes(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> bytes:
@@ -127,23 +225,74 @@ def csv_bytes(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> bytes:
 def results_folder(out: str | Path) -> Iterator[Path]:
     """Yield a temporary folder to write into; on success it becomes ``out``.
 
-    On an exception the temporary folder is removed and ``out`` is left as it was.
+    On an exception the temporary folder is removed and ``out`` is left as it was; a write
+    that fails raises :class:`WriteError`. The temporary folder's name holds the process id, so
+    that one left behind by a killed writer is removed by the next call beside it.
     """
     out = Path(out).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale(out)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
+    except OSError as exc:
+        raise WriteError(out, exc) from exc
     try:
         yield tmp
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError) and not isinstance(exc, WriteError):
+            raise WriteError(out, exc) from exc
         raise
     old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-    os.replace(tmp, out)
+    try:
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, old)
+        os.replace(tmp, out)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and not out.exists():  # put the previous folder back
+            try:
+                os.replace(old, out)
+            except OSError:  # left as .<name>.old-<pid>: the next call beside it moves it back
+                pass
+        raise WriteError(out, exc) from exc
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def _remove_stale(out: Path) -> None:
+    """Tidy what a killed or failed writer left beside ``out``: its temporary files and
+    folders (``.<name>.tmp-<pid>-*``) are removed; its previous folder (``.<name>.old-<pid>``)
+    is moved back where ``out`` is missing (the writer stopped between the two renames), else
+    removed. What a process that still runs is writing is left alone.
+    """
+    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(?:tmp-(\d+)-.*|old-(\d+))$")
+    for p in sorted(out.parent.glob(f".{glob.escape(out.name)}.*")):
+        m = pattern.match(p.name)
+        if not m or _running(int(m.group(1) or m.group(2))):
+            continue
+        if m.group(2) and p.is_dir() and not out.exists():
+            os.replace(p, out)
+        elif p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+
+
+def _running(pid: int) -> bool:
+    """Whether another process ``pid`` runs (this one's folders are never in the middle of a
+    swap when a new one starts).
+    """
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def write_summary(folder: Path, summary: Mapping[str, Any]) -> None:
@@ -168,22 +317,52 @@ def write_fields(folder: Path, **arrays: np.ndarray) -> None:
 
 
 def read_results(folder: str | Path) -> dict[str, Any]:
-    """Read a results folder: {"summary": dict, "history": dict of arrays, "fields": dict}."""
+    """Read a results folder: {"summary": dict, "history": dict of arrays, "fields": dict}.
+
+    A folder without ``summary.json`` is a FileNotFoundError; a damaged ``summary.json``,
+    ``history.csv`` or ``fields.npz`` a :class:`DamagedFileError` naming the file.
+    """
     folder = Path(folder)
     if not (folder / "summary.json").is_file():
         raise FileNotFoundError(f"{folder} is not a flapshell results folder (no summary.json)")
-    out: dict[str, Any] = {"summary": json.loads((folder / "summary.json").read_text())}
+    remedy = "run it again (the folder is replaced as a whole)"
+    out: dict[str, Any] = {"summary": read_json(folder / "summary.json", ("config",), remedy)}
     hist = folder / "history.csv"
     if hist.is_file():
-        with open(hist) as f:
-            rows = list(csv.reader(f))
-        names, body = rows[0], np.array(rows[1:], dtype=float)
+        try:
+            with open(hist, newline="") as f:
+                rows = list(csv.reader(f))
+            names, body = rows[0], np.array(rows[1:], dtype=float)
+            if body.ndim != 2 or body.shape[1] != len(names):
+                raise ValueError(f"rows of unequal length or not {len(names)} columns")
+            time = out["summary"]["config"].get("time", {})
+            n_steps = time.get("steps_per_cycle", 0) * time.get("n_cycles", 0)
+            if n_steps and body.shape[0] != n_steps:  # one row per time step
+                raise ValueError(f"{body.shape[0]} rows for the run's {n_steps} time steps")
+        except (OSError, IndexError, ValueError, csv.Error) as exc:
+            raise DamagedFileError(hist, f"is not a readable history table ({exc})", remedy) from None
         out["history"] = {n: body[:, k] for k, n in enumerate(names)}
     fields = folder / "fields.npz"
     if fields.is_file():
-        with np.load(fields) as z:
-            out["fields"] = {k: z[k] for k in z.files}
+        out["fields"] = read_npz(fields, remedy)
     return out
+
+
+def read_npz(path: str | Path, remedy: str) -> dict[str, np.ndarray]:
+    """The arrays of the ``.npz`` file ``path``, each checked against the CRC-32 its zip member
+    carries as it is read; a missing, truncated, overwritten or otherwise damaged file is a
+    :class:`DamagedFileError` naming it, with ``remedy``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DamagedFileError(path, "does not exist", remedy)
+    if not zipfile.is_zipfile(path):
+        raise DamagedFileError(path, "is not an .npz archive of arrays (truncated or overwritten)", remedy)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k].copy() for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise DamagedFileError(path, f"is damaged ({type(exc).__name__}: {exc})", remedy) from None
 
 
 def read_thickness(path: str | Path, n_elements: int, lo: float = THICKNESS_RANGE_M[0],
@@ -195,21 +374,26 @@ def read_thickness(path: str | Path, n_elements: int, lo: float = THICKNESS_RANG
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"thickness file {str(path)!r} does not exist")
-    if path.suffix == ".npy":
-        thickness = np.load(path)
-    else:
-        with open(path) as f:
-            rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
-        if rows and "thickness_m" in rows[0]:
-            k = rows[0].index("thickness_m")
-            rows = [r[k] for r in rows[1:]]
+    try:
+        if path.suffix == ".npy":
+            thickness = np.load(path)
         else:
-            rows = [r[-1] for r in rows]
-        try:
-            thickness = np.array([float(x) for x in rows])
-        except ValueError as exc:
-            raise ValueError(f"thickness file {str(path)!r}: not a number ({exc})") from None
-    thickness = np.asarray(thickness, dtype=float).ravel()
+            with open(path, newline="") as f:
+                rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
+    except (OSError, ValueError, EOFError, csv.Error) as exc:  # not text / not an array
+        raise DamagedFileError(path, f"is not a readable thickness file ({type(exc).__name__}: {exc})",
+                               "give a CSV with a thickness_m column or an NPY array") from None
+    try:
+        if path.suffix != ".npy":
+            if rows and "thickness_m" in rows[0]:
+                k = rows[0].index("thickness_m")
+                rows = [r[k] for r in rows[1:]]
+            else:
+                rows = [r[-1] for r in rows]
+            thickness = [float(x) for x in rows]
+        thickness = np.asarray(thickness, dtype=float).ravel()
+    except (ValueError, TypeError, IndexError) as exc:
+        raise ValueError(f"thickness file {str(path)!r}: not a number ({exc})") from None
     if thickness.size != n_elements:
         raise ValueError(f"thickness file {str(path)!r} has {thickness.size} values; "
                          f"the mesh has {n_elements} elements")

@@ -4,6 +4,9 @@ Every command takes the same config object as the Python API; bad input (an unkn
 a config key that does not exist, a value out of range) is reported as one line naming the
 parameter, with exit status 2, before any work starts; a failed solve (Newton, the coupling,
 a gradient's step solve) is one line naming the step and the residuals, with exit status 3.
+A file a run reads that is missing or damaged is one line naming it and what to do, with exit
+status 2; a write that fails (permission, full disk) is one line naming the path, with exit
+status 4, and leaves what was there before unchanged.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import sys
 from flapshell import __version__
 from flapshell.cli import gradient, optimize, simulate, verify
 from flapshell.config import ConfigError
+from flapshell.io import DamagedFileError
 from flapshell.runtime import setup
 from flapshell.sensitivity import SOLVE_FAILURES
 
@@ -38,12 +42,15 @@ def main(argv: list[str] | None = None) -> int:
     setup()
     try:
         return int(args.func(args))
-    except ConfigError as exc:
+    except (ConfigError, DamagedFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except SOLVE_FAILURES as exc:  # a failed solve: the step and the residuals
         print(f"error: {exc}", file=sys.stderr)
         return 3
+    except OSError as exc:  # a WriteError names the path and says the old state is kept
+        print(f"error: {exc}", file=sys.stderr)
+        return 4
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -28,7 +28,8 @@ FAILED_SOLVES = SOLVE_FAILURES + (OptimizationFailed,)
 
 def _run(call):
     """``(call(), None)``, or ``(None, exit status)`` after one line on stderr: 2 for bad input
-    (a ConfigError or ValueError, raised before any solve), 3 for a failed solve.
+    (a ConfigError or ValueError, raised before any solve; a damaged file the run reads), 3 for
+    a failed solve, 4 for a file that could not be written.
     """
     try:
         return call(), None
@@ -38,6 +39,9 @@ def _run(call):
     except FAILED_SOLVES as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return None, 3
+    except OSError as exc:  # a write that failed (flapshell.io.WriteError names the path)
+        print(f"error: {exc}", file=sys.stderr)
+        return None, 4
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
@@ -52,7 +56,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
     print(f"case {s['case']}, {s['problem']} (Eq. {s['equation']}): {s['iterations']} iterations, "
-          f"{'converged' if s['converged'] else 'NOT converged'} ({s['stop_reason']})")
+          f"{'converged' if s['converged'] else 'NOT converged'}"
+          + (f" ({s['stop_reason']})" if s["stop_reason"] else ""))
     print(f"{'':>18} {'baseline':>12} {'optimum':>12} {'change':>9}")
     for key, label, scale in (("mass_kg", "mass (g)", 1e3), ("CT_ave", "CT_ave", 1.0),
                               ("CP_ave", "CP_ave", 1.0), ("eta", "eta", 1.0)):

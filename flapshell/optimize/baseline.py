@@ -8,7 +8,6 @@ configuration is reused, so that a resumed optimization sees bit-identical value
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from collections.abc import Callable
@@ -18,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from flapshell.config import Config
-from flapshell.io import json_roundtrip
+from flapshell.io import DamagedFileError, json_roundtrip, read_results
 from flapshell.mesh import wing_mesh
 from flapshell.optimize.problems import uniform_mass
 from flapshell.runs import run_flexible
@@ -69,13 +68,27 @@ def config_record(cfg: Config) -> dict:
     return json_roundtrip(cfg.to_dict())
 
 
+def stored_summary(out: Path) -> dict | None:
+    """The summary of the results folder ``out``, or None where there is none or the folder
+    cannot be read back whole (the damaged file is named in a warning: the folder's run is then
+    made again).
+    """
+    if not (Path(out) / "summary.json").is_file():
+        return None
+    try:
+        res = read_results(out)
+        if "history" not in res:  # every forward run writes one
+            raise DamagedFileError(Path(out) / "history.csv", "does not exist", "run it again")
+        return res["summary"]
+    except DamagedFileError as exc:
+        logger.warning("%s %s; the run of %s is made again", exc.path, exc.problem, out)
+        return None
+
+
 def stored_baseline(cfg: Config, out: Path) -> dict | None:
     """The summary of the results folder ``out`` if it is a baseline run of ``cfg``."""
-    path = Path(out) / "summary.json"
-    if not path.is_file():
-        return None
-    stored = json.loads(path.read_text())
-    return stored if stored.get("config") == config_record(cfg) else None
+    stored = stored_summary(out)
+    return stored if stored is not None and stored.get("config") == config_record(cfg) else None
 
 
 def baseline_folder(cfg: Config, out_dir: Path) -> Path:
@@ -84,11 +97,7 @@ def baseline_folder(cfg: Config, out_dir: Path) -> Path:
     ``out_dir/baseline``.
     """
     shared = out_dir.parent / "baseline"
-    try:
-        found = stored_baseline(cfg, shared) is not None
-    except (json.JSONDecodeError, OSError):  # not a results folder: keep out_dir's own
-        found = False
-    return shared if found else out_dir / "baseline"
+    return shared if stored_baseline(cfg, shared) is not None else out_dir / "baseline"
 
 
 def run_baseline(cfg: Config, out: str | Path, forward: Forward | None = None,

@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -37,7 +36,16 @@ from pathlib import Path
 import numpy as np
 
 from flapshell.config import Config
-from flapshell.io import atomic_write_bytes, csv_bytes, json_bytes, json_roundtrip, read_thickness
+from flapshell.io import (
+    DamagedFileError,
+    atomic_write_bytes,
+    csv_bytes,
+    json_bytes,
+    json_roundtrip,
+    read_json,
+    read_thickness,
+    replace_file,
+)
 from flapshell.mesh import WingMesh, clamped_nodes, wing_mesh
 from flapshell.optimize import figures
 from flapshell.optimize.baseline import (
@@ -47,8 +55,9 @@ from flapshell.optimize.baseline import (
     config_record,
     default_forward,
     run_baseline,
+    stored_summary,
 )
-from flapshell.optimize.checkpoint import design_key, iteration_files, load_iteration
+from flapshell.optimize.checkpoint import design_key, iteration_files, last_intact_iteration
 from flapshell.optimize.driver import MMAResult, run_mma
 from flapshell.optimize.evaluator import (
     MMAEvaluate,
@@ -84,7 +93,8 @@ class CasePlan:
     """A validated optimization run, before any solve: the configuration (with its case), the
     problem, the folders, the mesh, the bounds (mm), the driver settings, the gradient-solver
     tolerance schedule, the stored problem record of a resume, the number of completed
-    iterations, and the timings of a finished run's summary (kept when a resume does no work).
+    iterations (up to the last intact iteration file) and the design of the last of them, and
+    the timings of a finished run's summary (kept when a resume does no work).
     """
 
     cfg: Config
@@ -97,18 +107,35 @@ class CasePlan:
     schedule: list
     stored_problem: dict | None
     n_done: int
+    last_x: np.ndarray | None
     resume: bool
     change_settings: bool
     old_timing: dict | None
 
 
 def check_resume(ckpt: Path, resume: bool) -> None:
-    """ValueError unless the checkpoint ``ckpt`` is empty or ``resume`` is asked for."""
+    """ValueError unless the checkpoint ``ckpt`` is empty or ``resume`` is asked for. A resume
+    reads the run's records (``problem.json``, ``settings.json``), so that a damaged one is a
+    :class:`~flapshell.io.DamagedFileError` before any work (of every run of ``reproduce``).
+    """
     has_iterations = (ckpt / "iterations").is_dir() and any((ckpt / "iterations").iterdir())
     if has_iterations and not resume:
         raise ValueError(f"out_dir {ckpt.parent} already holds an optimization "
                          f"({ckpt / 'iterations'}); pass resume=True (--resume) or choose another "
                          "out_dir")
+    if resume:
+        stored_problem_record(ckpt)
+        stored_settings(ckpt, 1)
+
+
+def stored_problem_record(ckpt: Path) -> dict | None:
+    """``problem.json`` of the run in ``ckpt``; None for a run not started. It is written before
+    the first iteration, so iterations without it are damage (a DamagedFileError).
+    """
+    if not (ckpt / "problem.json").is_file() and not iteration_files(ckpt):
+        return None
+    return read_json(ckpt / "problem.json", ("problem", "case", "config", "mass0_kg", "CT0", "CP0"),
+                     "restore it from a copy of the run, or start the run again in another folder")
 
 
 def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None,
@@ -156,16 +183,15 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
     ckpt = out_dir / "checkpoint"
     check_resume(ckpt, resume)
     settings = _run_settings(settings, int(max_iter), ckpt if resume else None, mma_overrides)
-    stored_problem = None
-    if resume and (ckpt / "problem.json").is_file():
-        stored_problem = json.loads((ckpt / "problem.json").read_text())
+    stored_problem = stored_problem_record(ckpt) if resume else None
+    if stored_problem is not None:
         mine = {"problem": p.name, "case": case, "config": config_record(cfg)}
         theirs = {k: stored_problem.get(k) for k in mine}
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
-    files = iteration_files(ckpt) if resume else []
-    n_done = files[-1][0] + 1 if files else 0
+    last = last_intact_iteration(ckpt)[0] if resume else None  # the driver names damaged files
+    n_done = int(last["iteration"]) + 1 if last is not None else 0
     stored_schedule = (stored_problem or {}).get("gradient_solver_tolerances")
     schedule = tolerance_schedule(cfg, stored_schedule, n_done, solver_tol)
     mesh = wing_mesh(cfg.wing)
@@ -181,10 +207,12 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
         raise ValueError(f"material.thickness = {cfg.material.thickness!r} m lies outside the "
                          f"bounds [{xmin}, {xmax}] mm of {p.name}, case {case}")
     old_summary = out_dir / "summary.json"
-    old_timing = (json.loads(old_summary.read_text()).get("timing")
-                  if resume and old_summary.is_file() else None)
+    try:
+        old_timing = read_json(old_summary).get("timing") if resume and old_summary.is_file() else None
+    except DamagedFileError:  # a product, written again at the end
+        old_timing = None
     return CasePlan(cfg, p, out_dir, ckpt, mesh, (xmin, xmax), settings, schedule, stored_problem, n_done,
-                    resume, bool(mma_overrides), old_timing)
+                    None if last is None else last["x"], resume, bool(mma_overrides), old_timing)
 
 
 def _reporter(progress: Callable[[str], None] | None) -> Callable[[str], None]:
@@ -220,8 +248,8 @@ def _optimize(plan: CasePlan, baseline: Baseline, evaluate, progress) -> tuple[M
     fun = MMAEvaluate(with_tolerances(plan.cfg, plan.schedule[-1]), plan.problem, baseline,
                       evaluate=evaluate, log_path=plan.ckpt / "evaluations.jsonl", progress=progress,
                       warm_start_dir=plan.ckpt / "warm_start")
-    if plan.n_done:
-        fun.restore_warm_start(load_iteration(plan.ckpt, plan.n_done - 1)["x"])
+    if plan.last_x is not None:
+        fun.restore_warm_start(plan.last_x)
     x0 = np.full(plan.mesh.n_elements, plan.cfg.material.thickness * 1e3)
     result = run_mma(fun, x0, *plan.bounds, plan.settings, plan.ckpt, resume=plan.resume,
                      change_settings=plan.change_settings)
@@ -238,11 +266,15 @@ def _verify(plan: CasePlan, result: MMAResult, thickness: np.ndarray, forward: F
     ver_cfg = with_tolerances(plan.cfg, tolerances_at(plan.schedule, result.iterations - 1))
     ver_config = config_record(ver_cfg)
     marker = plan.ckpt / "verification.json"  # reuse on a resume of a finished run
-    stored = json.loads(marker.read_text()) if marker.is_file() else {}
     out = plan.out_dir / "optimum"
     key = design_key(result.x)
-    reused = (stored.get("x_sha1") == key and stored.get("config") == ver_config
-              and (out / "summary.json").is_file())
+    try:
+        stored = read_json(marker, ("x_sha1", "config", "summary")) if marker.is_file() else {}
+        reused = (stored.get("x_sha1") == key and stored.get("config") == ver_config
+                  and stored_summary(out) is not None)
+    except DamagedFileError as exc:  # a record of a run that can be made again
+        logger.warning("%s %s; the verification run is made again", exc.path, exc.problem)
+        reused = False
     case, name = plan.cfg.case, plan.problem.name
     if reused:
         say(f"case {case}, {name}: verification run of this design reused from {out}")
@@ -260,11 +292,11 @@ def _write_figures(plan: CasePlan, conv: dict, baseline: Baseline, thickness: np
                              title=f"Case {case}, {p.name} (Eq. {p.equation})",
                              changes=[(c["from_iteration"] + 0.5, describe_change(c))
                                       for c in changes])
-    os.replace(out_dir / ".convergence.png", out_dir / "convergence.png")
+    replace_file(out_dir / ".convergence.png", out_dir / "convergence.png")
     figures.plot_thickness_maps(plan.mesh, {p.name: thickness}, out_dir / ".thickness_map.png",
                                 bounds_mm=plan.bounds, clamped=clamped_nodes(plan.mesh, case),
                                 title=f"Case {case}: {p.name} thickness (mm)")
-    os.replace(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
+    replace_file(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
 
 
 def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Path,
@@ -370,7 +402,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     # Products that do not need the verification run.
     atomic_write_bytes(out_dir / "thickness.csv", thickness_csv_bytes(plan.mesh, result.x * 1e-3))
     shutil.copyfile(ckpt / "history.csv", out_dir / ".history.csv.tmp")
-    os.replace(out_dir / ".history.csv.tmp", out_dir / "history.csv")
+    replace_file(out_dir / ".history.csv.tmp", out_dir / "history.csv")
     conv = convergence_table(ckpt, p, baseline, plan.schedule)
     names = list(conv)
     atomic_write_bytes(out_dir / "convergence.csv",

@@ -26,6 +26,14 @@ files may be removed (:func:`prune`) without changing what a resume computes. Ev
 written atomically (:func:`flapshell.io.atomic_write_bytes`): an interruption leaves either
 the old or the new file, never a torn one. The iteration file is written before the history
 row, so a history one row short of the last iteration file is completed from that file.
+
+Damage from outside (a truncated copy, a disk error, an edit) is found on reading: every
+array of an iteration file carries the CRC-32 of its zip member, checked as it is read, and
+the file must hold every field of the format; :func:`load_iteration` raises
+:class:`~flapshell.io.DamagedFileError` naming the file, and :func:`last_intact_iteration`
+skips damaged last files (the resume then continues from the last intact iteration and
+computes the skipped ones again). A damaged ``history.csv`` is rebuilt from the iteration
+files when they are all there (:func:`history_rows`).
 """
 
 from __future__ import annotations
@@ -33,18 +41,27 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import logging
 import re
 from pathlib import Path
 
 import numpy as np
 
-from flapshell.io import atomic_savez, atomic_write_bytes
+from flapshell.io import DamagedFileError, atomic_savez, atomic_write_bytes, read_npz
+
+log = logging.getLogger(__name__)
 
 #: The checkpoint format this code writes and reads.
 FORMAT = 2
 
 _ITER_RE = re.compile(r"^iter_(\d{4,})\.npz$")
 _INT_COLUMNS = ("iteration", "n_failed")
+#: the arrays every iteration file holds (besides the ``state_<field>`` of the MMA state)
+ITERATION_FIELDS = ("iteration", "x", "f0", "df0dx", "fval", "dfdx", "kkt", "stationarity", "rel_change",
+                    "step", "max_violation", "n_failed", "converged", "reason", "low", "upp", "move",
+                    "state_x", "state_lam")
+_REMEDY = ("the resume continues from the last intact iteration; or start the run again in "
+           "another folder")
 
 
 def design_key(x: np.ndarray) -> str:
@@ -89,9 +106,34 @@ def load_iteration(out_dir, iteration: int) -> dict[str, np.ndarray]:
     -------
     dict
         Keys as in the module docstring; scalars are 0-d arrays.
+
+    Raises
+    ------
+    DamagedFileError
+        The file is missing, is not a complete zip of arrays (a CRC-32 differs), lacks a
+        field, or holds another iteration.
     """
-    with np.load(iteration_path(out_dir, iteration)) as data:
-        return {k: data[k].copy() for k in data.files}
+    path = iteration_path(out_dir, iteration)
+    record = read_npz(path, _REMEDY)
+    missing = [k for k in ITERATION_FIELDS if k not in record]
+    if missing:
+        raise DamagedFileError(path, f"lacks the arrays {', '.join(missing)}", _REMEDY)
+    if int(record["iteration"]) != iteration:
+        raise DamagedFileError(path, f"holds iteration {int(record['iteration'])}", _REMEDY)
+    return record
+
+
+def last_intact_iteration(out_dir) -> tuple[dict | None, list[DamagedFileError]]:
+    """The arrays of the last iteration file of ``out_dir`` that reads back intact (None when
+    there is none), and the damage found in the later ones (newest first).
+    """
+    damaged = []
+    for k, _ in reversed(iteration_files(out_dir)):
+        try:
+            return load_iteration(out_dir, k), damaged
+        except DamagedFileError as exc:
+            damaged.append(exc)
+    return None, damaged
 
 
 def history_header(m: int) -> list[str]:
@@ -120,13 +162,53 @@ def write_history(out_dir, header: list[str], rows: list[list[str]]) -> None:
 
 
 def read_history_rows(out_dir) -> tuple[list[str], list[list[str]]]:
-    """``history.csv`` as its header and rows of text (none when it does not exist)."""
+    """``history.csv`` as its header and rows of text (none when it does not exist); a table
+    that is not this format's (another header, a row of another length, an iteration out of
+    order) raises :class:`~flapshell.io.DamagedFileError`.
+    """
     path = Path(out_dir) / "history.csv"
     if not path.is_file():
         return [], []
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    return (rows[0], rows[1:]) if rows else ([], [])
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise DamagedFileError(path, f"cannot be read ({exc})", _REMEDY) from None
+    if not rows:
+        return [], []
+    header, body = rows[0], rows[1:]
+    m = len(header) - len(history_header(0))
+    if m < 0 or header != history_header(m):
+        raise DamagedFileError(path, "does not start with the history columns of this format", _REMEDY)
+    for k, row in enumerate(body):
+        if len(row) != len(header) or row[0] != str(k):
+            raise DamagedFileError(path, f"row {k + 1} is not the record of iteration {k}", _REMEDY)
+    return header, body
+
+
+def history_rows(out_dir, n: int) -> list[list[str]]:
+    """The first ``n`` rows of ``history.csv``, the iterations before a resume point; where the
+    table is damaged or short they are rebuilt from the iteration files (with a warning), and
+    where those are pruned too a :class:`~flapshell.io.DamagedFileError` says so.
+    """
+    path = Path(out_dir) / "history.csv"
+    try:
+        rows = read_history_rows(out_dir)[1][:n]
+        problem = f"holds {len(rows)} of the {n} rows before iteration {n}"
+    except DamagedFileError as exc:
+        rows, problem = [], exc.problem
+    if len(rows) == n:
+        return rows
+    try:
+        rebuilt = [history_row(load_iteration(out_dir, k)) for k in range(n)]
+    except DamagedFileError as exc:
+        raise DamagedFileError(path, f"{problem}, and the iteration files cannot replace it "
+                                     f"({exc.path.name} {exc.problem})",
+                               "restore history.csv from a copy of the run, or start the run "
+                               "again in another folder") from None
+    log.warning("%s %s; its rows of iterations 0 to %d are rebuilt from the iteration files",
+                path, problem, n - 1)
+    return rebuilt
 
 
 def read_history(out_dir) -> dict[str, np.ndarray]:

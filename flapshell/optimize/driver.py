@@ -22,9 +22,9 @@ from flapshell.optimize.checkpoint import (
     FORMAT,
     history_header,
     history_row,
+    history_rows,
     iteration_files,
-    load_iteration,
-    read_history_rows,
+    last_intact_iteration,
     save_iteration,
     write_history,
 )
@@ -163,9 +163,13 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     rows: list[list[str]] = []
     prev: dict | None = None  # the arrays of the last completed iteration
     if resume:
-        n_done = existing[-1][0] + 1 if existing else 0
+        prev, damaged = last_intact_iteration(out_dir)
+        n_done = int(prev["iteration"]) + 1 if prev is not None else 0
+        for exc in damaged:
+            logger.warning("resume: %s %s; it is skipped and the run continues from iteration %d",
+                           exc.path, exc.problem, n_done)
         settings_path = out_dir / "settings.json"
-        if settings_path.exists():
+        if settings_path.exists() or existing:  # written before the first iteration
             header, stored_bounds, stored_segments = read_settings_file(settings_path)
             if header["format"] != FORMAT:
                 raise ValueError(
@@ -174,17 +178,13 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
             if stored_bounds != bounds:
                 raise ValueError(f"resume: the bounds xmin, xmax differ from those stored in {settings_path}")
             segments = resume_segments(stored_segments, record, n_done, change_settings, settings_path)
-        if existing:
-            prev = load_iteration(out_dir, n_done - 1)
+        if prev is not None:
             state = MMAState.from_arrays(
                 {k[len("state_"):]: v for k, v in prev.items() if k.startswith("state_")})
             if state.x.size != x0.size:
                 raise ValueError(
                     f"resume: checkpoint has n = {state.x.size} variables, x0 has {x0.size}")
-            rows = read_history_rows(out_dir)[1][:n_done - 1]
-            if len(rows) != n_done - 1:
-                raise ValueError(f"resume: {out_dir / 'history.csv'} holds {len(rows)} rows before "
-                                 f"iteration {n_done - 1}, the last in {out_dir / 'iterations'}")
+            rows = history_rows(out_dir, n_done - 1)
             rows.append(history_row(prev))
             logger.info("resuming from iteration %d in %s", n_done - 1, out_dir)
             write_history(out_dir, history_header(np.atleast_1d(prev["fval"]).size), rows)

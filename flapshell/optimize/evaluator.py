@@ -21,7 +21,7 @@ import numpy as np
 
 from flapshell.config import Config
 from flapshell.coupling import WarmStart
-from flapshell.io import append_line, atomic_savez, read_lines
+from flapshell.io import DamagedFileError, append_line, atomic_savez, read_lines, read_npz
 from flapshell.optimize.baseline import Baseline
 from flapshell.optimize.checkpoint import design_key
 from flapshell.optimize.driver import EvaluationFailed
@@ -209,8 +209,15 @@ class MMAEvaluate:
                            "%s; this evaluation starts cold (equal within the solver "
                            "tolerances, not bit for bit)", self.warm_start_dir)
             return
-        with np.load(path) as data:
-            self.warm_start = WarmStart(data["u"].copy(), data["v_start"].copy())
+        try:
+            data = read_npz(path, "")
+            self.warm_start = WarmStart(data["u"], data["v_start"])
+        except (DamagedFileError, KeyError) as exc:
+            problem = exc.problem if isinstance(exc, DamagedFileError) else f"lacks the array {exc}"
+            logger.warning("resume: the warm-start trajectory %s %s and is not used; this "
+                           "evaluation starts cold (equal within the solver tolerances, not bit "
+                           "for bit)", path, problem)
+            return
         self._warm_key = key
 
     def _accepts_warm_start(self, evaluate) -> bool:

@@ -8,13 +8,14 @@ independent verification run, constraints and their activity, KKT figures, stres
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 
 import numpy as np
 
 from flapshell.config import Config
-from flapshell.io import csv_bytes
+from flapshell.io import DamagedFileError, csv_bytes
 from flapshell.mesh import WingMesh
 from flapshell.optimize.baseline import Baseline, config_record
 from flapshell.optimize.checkpoint import design_key, load_iteration, read_history
@@ -30,6 +31,8 @@ from flapshell.optimize.settings import RunSettings
 #: differentiates the strain energy in time, to a few 1e-6 (docs/optimize.md, "Verification
 #: of an optimum"). A wrong design, unit or scaling is off by far more.
 VERIFY_TOL = 1e-5
+
+logger = logging.getLogger(__name__)
 
 
 def thickness_csv_bytes(mesh: WingMesh, thickness: np.ndarray) -> bytes:
@@ -112,7 +115,12 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
     summary, ``stationarity`` the best-multiplier KKT residual of the last iteration.
     """
     last = load_iteration(ckpt, result.iterations - 1)
-    prev = load_iteration(ckpt, result.iterations - 2) if result.iterations >= 2 else None
+    prev = None
+    if result.iterations >= 2:
+        try:
+            prev = load_iteration(ckpt, result.iterations - 2)
+        except DamagedFileError as exc:  # the multipliers are then unknown, the rest is not
+            logger.warning("%s; the constraint multipliers of the summary are left unknown", exc)
     lam = np.atleast_1d(prev["state_lam"]) if prev is not None else np.full(len(p.constraints),
                                                                             math.nan)
     evals = read_evaluations(ckpt / "evaluations.jsonl")
@@ -146,7 +154,11 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
         constraints.append(c)
     verified = {k: float(ver[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg", "max_von_mises_Pa")}
     vm_last = float(ver["max_von_mises_last_cycle_Pa"])
-    rel = {k: relative_difference(verified[k], optimizer[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg")}
+    # A value the optimizer's evaluation log no longer holds (a deleted or damaged log) is not
+    # compared, and named as such.
+    rel = {k: relative_difference(verified[k], optimizer[k]) for k in ("CT_ave", "CP_ave", "eta", "mass_kg")
+           if math.isfinite(optimizer[k])}
+    not_compared = [k for k in ("CT_ave", "CP_ave", "eta", "mass_kg") if k not in rel]
     xmin, xmax = p.bounds_mm(cfg.case)
     thickness_mm = thickness * 1e3
     tol_b = 1e-3 * (xmax - xmin)
@@ -199,6 +211,7 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
                            "start-up from rest; last_cycle: the periodic response"},
         "verification": {"values": verified, "optimizer_last_evaluation": optimizer,
                          "relative_difference": rel, "tolerance": VERIFY_TOL,
+                         **({"not_compared": not_compared} if not_compared else {}),
                          "agrees": bool(all(v <= VERIFY_TOL for v in rel.values())),
                          "thickness_file": "thickness.csv", "folder": "optimum"},
         "settings": settings.to_dict(),

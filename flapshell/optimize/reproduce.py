@@ -23,14 +23,13 @@ from __future__ import annotations
 
 import datetime
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 from flapshell.config import CASES, Config, with_overrides
-from flapshell.io import atomic_write_bytes, json_bytes, read_thickness
+from flapshell.io import atomic_write_bytes, json_bytes, read_thickness, replace_file
 from flapshell.mesh import clamped_nodes, wing_mesh
 from flapshell.optimize import figures
 from flapshell.optimize.baseline import run_baseline
@@ -201,12 +200,12 @@ def _case_figures(out: Path, case: int, cfg: Config, runs: dict) -> None:
         figures.plot_thickness_maps(mesh, designs, tmp, bounds_mm=(lo, 2.0),
                                     clamped=clamped_nodes(mesh, case),
                                     title=f"Optimal thickness distributions (mm), case {case}")
-        os.replace(tmp, folder / "thickness_maps.png")
+        replace_file(tmp, folder / "thickness_maps.png")
     if histories:
         tmp = folder / ".phase.png"
         figures.plot_phase(histories, tmp, title=f"Time-periodic C_T and C_P phase plots, case {case}")
-        os.replace(tmp, folder / "phase.png")
+        replace_file(tmp, folder / "phase.png")
         tmp = folder / ".tip.png"
         figures.plot_tip_comparison(histories, tmp,
                                     title=f"Trailing-edge wingtip, last cycle, case {case}")
-        os.replace(tmp, folder / "tip.png")
+        replace_file(tmp, folder / "tip.png")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flapshell.io import read_json
 from flapshell.optimize.mma import MMASettings
 
 log = logging.getLogger(__name__)
@@ -107,7 +108,8 @@ def read_settings_file(path: Path) -> tuple[dict, dict, list[dict]]:
     """``settings.json`` as ``(header, bounds, segments)``: ``header`` holds the checkpoint
     format, ``bounds`` the ``xmin``, ``xmax`` lists.
     """
-    stored = json.loads(Path(path).read_text())
+    stored = read_json(path, ("xmin", "xmax", "segments"),
+                       "restore it from a copy of the run, or start the run again in another folder")
     header = {"format": stored.get("format")}
     bounds = {k: stored[k] for k in ("xmin", "xmax")}
     return header, bounds, stored["segments"]
@@ -122,10 +124,13 @@ def settings_of(segment: dict, max_iter: int) -> RunSettings:
 
 def stored_settings(out_dir, max_iter: int) -> RunSettings | None:
     """The settings of the last segment of the run in ``out_dir`` (those a plain resume
-    continues with), with ``max_iter``; None when ``out_dir`` holds no ``settings.json``.
+    continues with), with ``max_iter``; None when ``out_dir`` holds no ``settings.json`` and no
+    iterations (a missing one beside iterations is a DamagedFileError).
     """
     path = Path(out_dir) / "settings.json"
-    return settings_of(read_settings_file(path)[2][-1], max_iter) if path.is_file() else None
+    if not path.is_file() and not any(Path(out_dir).glob("iterations/iter_*.npz")):
+        return None
+    return settings_of(read_settings_file(path)[2][-1], max_iter)
 
 
 def settings_changes(out_dir) -> list[dict]:

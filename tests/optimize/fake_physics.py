@@ -20,11 +20,13 @@ tip (along the chord instead for case 3, as the paper's Fig. 7), so:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from flapshell.config import Config
+from flapshell.coupling import WarmStart
 from flapshell.io import results_folder, write_history, write_summary
 from flapshell.mesh import wing_mesh
 from flapshell.structure.newton import NewtonConvergenceError
@@ -46,6 +48,7 @@ class FakeEvaluation:
     summary: dict
     forward_time: float = 0.0
     adjoint_time: float = 0.0
+    warm_start: WarmStart | None = None
 
 
 def _data(cfg: Config):
@@ -174,3 +177,31 @@ def min_power_optimum(cfg: Config, lo: float, hi: float) -> np.ndarray:
         m = 0.5 * (a + b)
         a, b = (m, b) if ct_cp(cfg, x_of(m))[0] > ct0 else (a, m)
     return x_of(0.5 * (a + b))
+
+
+@dataclass
+class WarmFakePhysics(FakePhysics):
+    """:class:`FakePhysics` whose ``evaluate`` takes a warm start, as the real one does: each
+    evaluation returns a stand-in trajectory (the design, in ``u``), and ``received`` records
+    the design of the trajectory each call started from (None: a cold start), so that a test
+    sees which warm start an evaluation got. Like the real solver's, the values depend on the
+    start at round-off level (C_T by 1e-12 of the trajectory's sum): a resume equals the
+    uninterrupted run bit for bit only with the same warm starts. ``delay`` (s) per
+    evaluation spreads a run out in time (for the kill tests).
+    """
+
+    received: list = field(default_factory=list)
+    delay: float = 0.0
+
+    def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
+                 progress=None, warm_start=None):
+        self.received.append(None if warm_start is None else warm_start.u.tobytes())
+        if self.delay:
+            time.sleep(self.delay)
+        ev = super().evaluate(cfg, thickness, case=case, functions=functions, progress=progress)
+        if warm_start is not None:
+            ct = ev.values["CT"] + 1e-12 * float(np.sum(warm_start.u))
+            ev.values.update(CT=ct, eta=ct / ev.values["CP"])
+            ev.summary.update(CT_ave=ct, eta=ct / ev.values["CP"])
+        ev.warm_start = WarmStart(np.asarray(thickness, dtype=float).copy(), np.zeros(3))
+        return ev

@@ -4,6 +4,7 @@
 
 import json
 import logging
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -21,6 +22,7 @@ from mma_problems import (
     toy,
 )
 
+from flapshell.io import DamagedFileError
 from flapshell.optimize.checkpoint import FORMAT, design_key, iteration_files, load_iteration, prune, read_history
 from flapshell.optimize.driver import EvaluationFailed, OptimizationFailed, run_mma
 from flapshell.optimize.mma import MMASettings, MMAState, mma_update
@@ -376,9 +378,33 @@ def test_a_history_one_row_short_is_completed_from_the_last_iteration(tmp_path):
     (run_dir / "history.csv").write_text("".join(lines[:-1]))
     run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, run_dir, resume=True)
     assert (run_dir / "history.csv").read_text() == (ref / "history.csv").read_text()
-    (run_dir / "history.csv").write_text("".join(lines[:2]))  # rows lost before the last file
-    with pytest.raises(ValueError, match="holds 1 rows before iteration 7"):
-        run_mma(toy, TOY_X0, *TOY_BOUNDS, replace(settings, max_iter=9), run_dir, resume=True)
+
+
+def test_a_damaged_history_is_rebuilt_from_the_iteration_files(tmp_path, caplog):
+    """Rows lost before the last iteration file (a truncated or overwritten history.csv) are
+    rebuilt from the iteration files, with a warning; with those pruned the resume stops with
+    an error naming history.csv and what to do.
+    """
+    settings = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=8)
+    ref = tmp_path / "ref"
+    run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, ref)
+    want = (ref / "history.csv").read_text()
+    lines = want.splitlines(keepends=True)
+    run_dir = tmp_path / "run"
+    shutil.copytree(ref, run_dir)
+    for damaged in ("".join(lines[:2]), "garbage\n" + "".join(lines[1:]), "\x00\xff" * 50):
+        (run_dir / "history.csv").write_text(damaged)
+        with caplog.at_level(logging.WARNING):
+            run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, run_dir, resume=True)
+        assert "rebuilt from the iteration files" in caplog.text
+        assert (run_dir / "history.csv").read_text() == want
+    prune(run_dir)
+    (run_dir / "history.csv").write_text("".join(lines[:2]))
+    with pytest.raises(DamagedFileError, match=r"history.csv holds 1 of the 7 rows before iteration 7, and the "
+                                               r"iteration files cannot replace it \(iter_0000.npz does not "
+                                               r"exist\); restore history.csv from a copy of the run, or start"):
+        run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, run_dir, resume=True)
+
 
 def test_gives_up_after_consecutive_failures(tmp_path, caplog):
     calls = {"n": 0}
