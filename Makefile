@@ -17,10 +17,10 @@ run: $(STAMP)
 	$(BIN)/flapshell simulate --case 1 --out results/run
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow -n auto --dist loadfile
+	$(BIN)/python -m pytest -q -m slow -n auto --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check flapshell tests benchmarks cases

@@ -6,7 +6,8 @@ cache folder (``FLAPSHELL_CACHE_DIR``). A process that compiles (the first after
 a change of the code) and a later one that loads from the caches must compute the same
 numbers bit for bit, or an optimization checkpointed by the first and resumed by the second is
 not an exact resume. Regression check: two child processes share two empty cache folders; the
-first compiles and writes them, the second only loads. With ``fastmath=True`` the Numba kernels
+first compiles and writes them, the second only loads (the Numba kernels in the fast suite,
+with a coupled run under ``-m slow``). With ``fastmath=True`` the Numba kernels
 were not equal (velocities 5e-16 apart); ``biot_savart.FASTMATH`` leaves out ``reassoc``.
 """
 
@@ -16,6 +17,8 @@ import sys
 
 import numpy as np
 import pytest
+
+SPLIT_ACROSS_WORKERS = True  # long tests without module fixtures (tests/conftest.py)
 
 _CHILD = """
 import sys
@@ -44,23 +47,28 @@ for m in (False, True):
         out[f"sets{m}{k}"] = x
     for k, x in enumerate(bs.segment_normal_influence_vjp(P, n, a, b, 1e-3, m, rng.normal(size=(23, 17)))):
         out[f"Avjp{m}{k}"] = x
-cfg = with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"steps_per_cycle": 20, "n_cycles": 1})
-run = simulate_coupled(cfg, thickness=6e-4 * (1.0 + 0.1 * rng.standard_normal(16)))
-out["coupled_u"] = np.array([s.u for s in run.steps])
-out["coupled_gamma"] = np.array([s.gamma for s in run.steps])
+if sys.argv[2] == "coupled":
+    cfg = with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"steps_per_cycle": 20, "n_cycles": 1})
+    run = simulate_coupled(cfg, thickness=6e-4 * (1.0 + 0.1 * rng.standard_normal(16)))
+    out["coupled_u"] = np.array([s.u for s in run.steps])
+    out["coupled_gamma"] = np.array([s.gamma for s in run.steps])
 np.savez(sys.argv[1], **out)
 print("CACHE", jax.config.jax_compilation_cache_dir)
 """
 
 
-def test_compiled_code_loaded_from_the_caches_equals_freshly_compiled(tmp_path):
+@pytest.mark.parametrize("what", [
+    "kernels",  # the Numba kernels: where a fast-math flag made the two differ
+    pytest.param("coupled", marks=pytest.mark.slow),  # and a coupled run (JAX's cached executables)
+])
+def test_compiled_code_loaded_from_the_caches_equals_freshly_compiled(tmp_path, what):
     numba_cache, flapshell_cache = tmp_path / "numba", tmp_path / "flapshell"
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env.update(NUMBA_CACHE_DIR=str(numba_cache), FLAPSHELL_CACHE_DIR=str(flapshell_cache))
     results = []
     for name in ("compiled", "cached"):
         path = tmp_path / f"{name}.npz"
-        out = subprocess.run([sys.executable, "-c", _CHILD, str(path)], env=env, check=True,
+        out = subprocess.run([sys.executable, "-c", _CHILD, str(path), what], env=env, check=True,
                              capture_output=True, text=True)
         assert f"CACHE {flapshell_cache / 'jax'}" in out.stdout
         results.append(np.load(path))
@@ -68,7 +76,8 @@ def test_compiled_code_loaded_from_the_caches_equals_freshly_compiled(tmp_path):
             assert any(numba_cache.rglob("*.nbc")), "the first process wrote no Numba cache"
             assert any((flapshell_cache / "jax").iterdir()), "the first process wrote no JAX cache"
     compiled, cached = results
-    assert sorted(compiled.files) == sorted(cached.files) and len(compiled.files) == 34
+    assert sorted(compiled.files) == sorted(cached.files)
+    assert len(compiled.files) == {"kernels": 32, "coupled": 34}[what]
     for key in compiled.files:
         assert np.array_equal(compiled[key], cached[key]), key
 

@@ -13,6 +13,8 @@ from flapshell.structure.flapping import simulate_in_vacuo
 from flapshell.structure.newton import NewtonConvergenceError
 from flapshell.verification.coupling import coarse_config, work_balance_error
 
+SPLIT_ACROSS_WORKERS = True  # long tests without module fixtures (tests/conftest.py)
+
 
 def _cfg(spc: int, n_cycles: int = 1, **over):
     return coarse_config(spc, n_cycles, **over)

@@ -30,6 +30,7 @@ def coarse(tmp_path):
     return str(path)
 
 
+@pytest.mark.figures
 def test_optimize_command_writes_the_run_folder(tmp_path, coarse, capsys):
     fp = FakePhysics()
     out = tmp_path / "run"

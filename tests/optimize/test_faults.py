@@ -46,12 +46,6 @@ def runs(tmp_path_factory):
     return make_runs(tmp_path_factory.mktemp("faults"))
 
 
-@pytest.fixture
-def placeholders(monkeypatch):
-    """The two figures of a run as placeholders (fault_tools.placeholder_figures)."""
-    placeholder_figures(monkeypatch.setattr)
-
-
 def _copy(runs, which, tmp_path):
     run_dir = tmp_path / which
     shutil.copytree(runs[which], run_dir)
@@ -102,8 +96,8 @@ RECOVERED_CASES = [pytest.param(state, name, warning, how, id=f"{state}-{name}-{
 
 
 @pytest.mark.parametrize(("state", "name", "warning", "how"), RECOVERED_CASES)
-def test_a_damaged_file_is_recovered_to_the_uninterrupted_run(runs, tmp_path, caplog, capsys, placeholders,
-                                                              state, name, warning, how):
+def test_a_damaged_file_is_recovered_to_the_uninterrupted_run(runs, tmp_path, caplog, capsys, state, name,
+                                                              warning, how):
     run_dir = _copy(runs, state, tmp_path)
     target = _target(run_dir, name)
     damage(target, how)
@@ -118,7 +112,7 @@ def test_a_damaged_file_is_recovered_to_the_uninterrupted_run(runs, tmp_path, ca
 
 @pytest.mark.parametrize("how", HOW)
 def test_a_damaged_warm_start_means_a_cold_start_equal_within_tolerances(runs, tmp_path, caplog, capsys,
-                                                                         placeholders, how):
+                                                                         how):
     """The trajectory the first resumed evaluation starts from, damaged or lost: that evaluation
     starts cold (a warning names the file), and the run equals the uninterrupted one within
     the solver tolerances (here the fake physics' 1e-12 dependence on the start), not bit for
@@ -148,13 +142,16 @@ def _table(path):
     return {k: np.array([float(r[i]) for r in rows[1:]]) for i, k in enumerate(rows[0])}
 
 
-@pytest.mark.parametrize("how", HOW)
-@pytest.mark.parametrize("state", ["part", "ref"])
+@pytest.mark.parametrize(("state", "how"), [
+    pytest.param(state, how, id=f"{state}-{how}",
+                 marks=[pytest.mark.figures] if (state, how) == ("part", "truncate") else [])
+    for state in ("part", "ref") for how in HOW])
 def test_a_damaged_evaluation_log_leaves_the_optimization_unchanged(runs, tmp_path, caplog, capsys, state, how):
     """evaluations.jsonl is a record, not a state: lost records change no iterate. The
     checkpoint and the design equal the uninterrupted run's; the convergence table's values
     that only the log held (C_P, eta and stress of a max-thrust run) are empty for the lost
     records, the rest equal; the summary's verification compares the values it still has.
+    One case draws the figures, from a convergence table with empty values.
     """
     run_dir = _copy(runs, state, tmp_path)
     damage(run_dir / "checkpoint" / "evaluations.jsonl", how)
@@ -181,8 +178,7 @@ def test_a_damaged_evaluation_log_leaves_the_optimization_unchanged(runs, tmp_pa
 
 @pytest.mark.parametrize("how", HOW)
 @pytest.mark.parametrize("name", ["checkpoint/problem.json", "checkpoint/settings.json"])
-def test_a_damaged_run_record_is_a_one_line_error_before_any_work(runs, tmp_path, caplog, capsys, placeholders,
-                                                                  name, how):
+def test_a_damaged_run_record_is_a_one_line_error_before_any_work(runs, tmp_path, caplog, capsys, name, how):
     """problem.json and settings.json hold what the run is (its problem, baseline scaling,
     tolerance schedule, bounds and settings segments) and cannot be rebuilt: the resume stops
     with exit status 2 and one line naming the file and what to do, before any evaluation,
@@ -221,7 +217,7 @@ def test_the_paper_run_with_a_truncated_checkpoint_names_it_and_recovers(tmp_pat
 
 @pytest.mark.parametrize("state", ["part", "ref"])
 def test_an_iteration_file_with_one_byte_changed_is_found_by_its_checksum(runs, tmp_path, caplog, capsys,
-                                                                          placeholders, state):
+                                                                          state):
     """One byte of the design array of the last iteration file changed (the file is still a
     well-formed zip): the CRC-32 of the member finds it; the file is named and skipped, and the
     resume recovers the uninterrupted run.
@@ -327,8 +323,7 @@ def _intact(run_dir):
 
 @pytest.mark.parametrize("stride", [pytest.param(5, id="every-5th-write"),
                                     pytest.param(1, id="every-write", marks=pytest.mark.slow)])
-def test_a_write_that_fails_keeps_the_previous_state_and_names_the_path(runs, tmp_path, capsys, placeholders,
-                                                                        stride):
+def test_a_write_that_fails_keeps_the_previous_state_and_names_the_path(runs, tmp_path, capsys, stride):
     """The resume of a stopped run, with the disk full from the k-th write on, for k = 0,
     stride, 2 stride, ... until the run finishes: exit status 4 with one line naming the path,
     the file that could not be replaced unchanged, nothing torn; the resume after it equals the
@@ -396,7 +391,7 @@ REPRODUCE_DAMAGE = [
 
 
 @pytest.mark.parametrize(("name", "how"), REPRODUCE_DAMAGE, ids=[f"{n}-{h}" for n, h in REPRODUCE_DAMAGE])
-def test_reproduce_resume_recovers_a_damaged_file(reproduced, tmp_path, caplog, capsys, placeholders, name,
+def test_reproduce_resume_recovers_a_damaged_file(reproduced, tmp_path, caplog, capsys, name,
                                                   how):
     """Each of the two runs, resumed to 3 iterations by ``reproduce --resume`` after the damage,
     equals the uninterrupted runs (a lost evaluation log: the checkpoint and design).

@@ -146,6 +146,7 @@ def test_an_active_constraint_is_at_its_limit_and_binds():
     assert describe_active(summary).startswith("none; mass at its limit")
 
 
+@pytest.mark.figures
 def test_max_thrust_reaches_the_known_optimum(tmp_path):
     fp = FakePhysics()
     out = optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=40,

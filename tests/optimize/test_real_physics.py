@@ -41,6 +41,8 @@ from flapshell.optimize.checkpoint import load_iteration
 from flapshell.optimize.evaluator import default_evaluate
 from flapshell.runs import run_flexible
 
+SPLIT_ACROSS_WORKERS = True  # long tests without module fixtures (tests/conftest.py)
+
 
 @pytest.fixture
 def coarse_toml(tmp_path):
@@ -57,6 +59,7 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.figures
 def test_optimize_max_thrust_real_physics(tmp_path, coarse_toml, capsys):
     out = tmp_path / "opt"
     rc = main(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "1",

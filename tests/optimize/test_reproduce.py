@@ -26,6 +26,7 @@ def test_quick_config_keeps_an_edge_clamped_in_every_case():
     assert (cfg.time.steps_per_cycle, cfg.time.n_cycles) == (30, 4)
 
 
+@pytest.mark.figures
 def test_reproduce_writes_tables_figures_and_checks(tmp_path):
     fp = FakePhysics()
     s = reproduce(tmp_path, quick=True, max_iter=6, evaluate=fp.evaluate, forward=fp.forward)

@@ -7,6 +7,8 @@ from scipy.linalg import expm
 
 from flapshell.structure import corotational as cr
 
+SPLIT_ACROSS_WORKERS = True  # long tests without module fixtures (tests/conftest.py)
+
 X = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.2, 0.1], [0.3, 0.9, -0.2]])
 
 
