@@ -120,7 +120,8 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
         try:
             prev = load_iteration(ckpt, result.iterations - 2)
         except DamagedFileError as exc:  # the multipliers are then unknown, the rest is not
-            logger.warning("%s; the constraint multipliers of the summary are left unknown", exc)
+            logger.warning("%s %s; the constraint multipliers of the summary are left unknown",
+                           exc.path, exc.problem)
     lam = np.atleast_1d(prev["state_lam"]) if prev is not None else np.full(len(p.constraints),
                                                                             math.nan)
     evals = read_evaluations(ckpt / "evaluations.jsonl")
