@@ -2,7 +2,7 @@
 
 The layers, bottom to top (docs/structure.md, "Layers"; ../DESIGN.md section 1):
 
-    config, mesh, kinematics, runtime, io  ->  aero, structure  ->  coupling  ->  sensitivity
+    config, mesh, kinematics, runtime, traced, io  ->  aero, structure  ->  coupling  ->  sensitivity
     ->  plots, runs  ->  optimize  ->  verification  ->  cli
 
 A module may import modules of its own layer or of a lower one, ``aero`` and ``structure``
@@ -22,7 +22,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "flapshell"
 
 #: top-level module or subpackage -> layer (higher imports lower)
 LAYERS = {
-    "__init__": 0, "config": 0, "mesh": 0, "kinematics": 0, "runtime": 0, "io": 0,
+    "__init__": 0, "config": 0, "mesh": 0, "kinematics": 0, "runtime": 0, "traced": 0, "io": 0,
     "aero": 1, "structure": 1,
     "coupling": 2,
     "sensitivity": 3,

@@ -20,8 +20,10 @@ import scipy.sparse as sp
 
 from flapshell.structure import corotational as cr
 from flapshell.structure import elements as el
+from flapshell.traced import register_pytree, stored_jit
 
 
+@register_pytree
 class ElementData(NamedTuple):
     """Geometry-only element arrays (JAX), scaled by the thickness where used.
 
@@ -77,7 +79,7 @@ def validate_thickness(thickness, n_el: int) -> np.ndarray:
     return t
 
 
-@jax.jit
+@stored_jit(name="structure.element_data")
 def _element_data(x_el, youngs_modulus, poisson_ratio, density) -> ElementData:
     xl = jax.vmap(cr.local_coordinates)(x_el)
     km1, kb1, mt1, mr3 = jax.vmap(el.local_element_matrices, in_axes=(0, None, None, None))(

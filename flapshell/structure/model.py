@@ -14,12 +14,12 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
 from flapshell.structure import assembly as asm
+from flapshell.traced import stored_jit
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +155,8 @@ class ShellModel:
         return float(np.sum(rho_area * self.thickness))
 
 
-_internal_force_jit = jax.jit(asm.internal_force)
+_internal_force_jit = stored_jit(asm.internal_force, name="structure.internal_force")
 # Compiled once per mesh size: the energy bookkeeping calls it at every step.
-_strain_energy_jit = jax.jit(lambda data, tri, d, t: jnp.sum(asm.strain_energy(data, tri, d, t)))
-_forces_tangents_jit = jax.jit(asm.element_forces_and_tangents)
+_strain_energy_jit = stored_jit(lambda data, tri, d, t: jnp.sum(asm.strain_energy(data, tri, d, t)),
+                               name="structure.strain_energy")
+_forces_tangents_jit = stored_jit(asm.element_forces_and_tangents, name="structure.forces_tangents")

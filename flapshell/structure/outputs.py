@@ -21,6 +21,7 @@ import numpy as np
 
 from flapshell.structure import corotational as cr
 from flapshell.structure import elements as el
+from flapshell.traced import stored_jit
 
 
 def strain_energy(model, d) -> float:
@@ -64,7 +65,8 @@ def _element_surface_von_mises(x_el, de, t, e, nu):
     return el.von_mises(s)  # (2,) bottom, top
 
 
-_von_mises_all = jax.jit(jax.vmap(_element_surface_von_mises, in_axes=(0, 0, 0, None, None)))
+_von_mises_all = stored_jit(jax.vmap(_element_surface_von_mises, in_axes=(0, 0, 0, None, None)),
+                            name="structure.von_mises")
 
 
 def von_mises_surfaces(model, d) -> np.ndarray:

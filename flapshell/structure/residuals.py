@@ -37,6 +37,7 @@ import jax.numpy as jnp
 from flapshell.structure import assembly as asm
 from flapshell.structure import corotational as cr
 from flapshell.structure import rotating as rot
+from flapshell.traced import stored_jit
 
 
 class GenAlphaParameters(NamedTuple):
@@ -98,7 +99,7 @@ def motion_residual(u, v, a, thickness, f_ext, omega, omega_dot, offset, *, data
 
 
 #: :func:`motion_residual`, compiled (the initial acceleration of a run, the root reactions).
-compiled_motion_residual = jax.jit(motion_residual)
+compiled_motion_residual = stored_jit(motion_residual, name="structure.motion_residual")
 
 
 def gen_alpha_residual(u_next, u_n, v_n, a_n, thickness, f_ext, omega, omega_dot, offset, *,
@@ -144,7 +145,7 @@ def _dynamic_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, om
 
 
 #: Element effective tangents (n_el, 18, 18) dR/du_{n+1}, compiled.
-dynamic_tangents = jax.jit(_dynamic_kernel)
+dynamic_tangents = stored_jit(_dynamic_kernel, name="structure.dynamic_tangents")
 
 
 def _dynamic_residual_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, omega_dot, offset):
@@ -162,7 +163,7 @@ def _dynamic_residual_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, 
 
 
 #: Residual without external loads, u_f and the norms of its three parts, compiled.
-dynamic_residual = jax.jit(_dynamic_residual_kernel)
+dynamic_residual = stored_jit(_dynamic_residual_kernel, name="structure.dynamic_residual")
 
 
 def _static_kernel(data, tri, d, thickness, lam, omega, offset):
@@ -180,6 +181,6 @@ def _static_kernel(data, tri, d, thickness, lam, omega, offset):
 
 
 #: Static residual, element tangents and the force scale of the convergence test, compiled.
-static_residual_and_tangents = jax.jit(_static_kernel)
+static_residual_and_tangents = stored_jit(_static_kernel, name="structure.static_residual")
 
 

@@ -1,0 +1,130 @@
+"""Compiled JAX functions whose traced programs are kept on disk, so that a process does not
+trace them again.
+
+``jax.jit`` traces a function in every process: it runs the Python code of the function to
+build the program, lowers it, and only then finds the compiled executable in the persistent
+compilation cache (:mod:`flapshell.runtime`). For the shell's element kernels (vmapped
+automatic-differentiation tangents) the tracing is most of the cost of a process's first
+steps: about 2 s per kernel and mesh size. :func:`stored_jit` keeps each traced and lowered
+program (a :class:`jax.export.Exported`, serialized) in ``<cache>/traced``, one file per
+function and argument signature, and a later process calls the program read back.
+
+Every call goes through the exported program, in the process that exports it as in those
+that read it back, and with the cache switched off too, so that every process computes the
+same bits (tests/test_runtime.py). (The exported program and ``jax.jit`` of the function
+itself differ at round-off: 727 of the 82944 entries of the paper mesh's element tangents,
+by 8e-17 of the largest.) A file's name holds a digest of the package's source, of the JAX
+version and of the float64 switch, so that a change of any of them traces again; a file that
+cannot be read back is traced and written again, with a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jaxlib
+from jax import export
+
+from flapshell.runtime import cache_dir
+
+log = logging.getLogger(__name__)
+
+_PACKAGE = Path(__file__).resolve().parent
+_DIGEST: list[str] = []  # the digest of the package and of JAX, computed once per process
+
+
+def register_pytree(cls: type) -> type:
+    """Let a NamedTuple class be an argument or result of a :func:`stored_jit` function (its
+    programs name it when they are serialized). Returns ``cls``: usable as a decorator.
+    """
+    export.register_namedtuple_serialization(cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
+    return cls
+
+
+def _digest() -> str:
+    if not _DIGEST:
+        h = hashlib.sha256()
+        for path in sorted(_PACKAGE.rglob("*.py")):
+            h.update(path.relative_to(_PACKAGE).as_posix().encode())
+            h.update(path.read_bytes())
+        h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} "
+                 f"x64 {jax.config.jax_enable_x64}".encode())
+        _DIGEST.append(h.hexdigest())
+    return _DIGEST[0]
+
+
+def _signature(leaves: list[Any]) -> tuple:
+    """What the traced program depends on: each array's shape, dtype and weak typing, each
+    other leaf's type (a Python float is a weakly typed scalar).
+    """
+    return tuple((tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+                 if hasattr(x, "shape") else (type(x).__name__,) for x in leaves)
+
+
+class StoredJit:
+    """``jax.jit(fn)``, its program traced once per argument signature and machine (module
+    docstring). Array arguments, positional or by keyword, and pytrees of them (NamedTuples
+    registered with :func:`register_pytree`).
+    """
+
+    def __init__(self, fn: Callable, name: str):
+        self.fn, self.name = fn, name
+        self._jit = jax.jit(fn)
+        self._calls: dict[tuple, Callable] = {}
+
+    def __call__(self, *args, **kwargs):
+        """``fn(*args, **kwargs)``, by the program of the arguments' signature."""
+        leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
+        key = (tree, _signature(leaves))
+        call = self._calls.get(key)
+        if call is None:
+            call = self._calls[key] = jax.jit(self._exported(args, kwargs, key).call)
+        return call(*args, **kwargs)
+
+    def _exported(self, args: tuple, kwargs: dict, key: tuple) -> export.Exported:
+        folder = cache_dir()
+        path = None
+        if folder is not None:
+            digest = hashlib.sha256(f"{self.name} {_digest()} {key}".encode()).hexdigest()[:24]
+            path = folder / "traced" / f"{self.name}-{digest}.bin"
+            if path.is_file():
+                try:
+                    return export.deserialize(bytearray(path.read_bytes()))
+                except Exception as exc:  # noqa: BLE001 - any damage: trace again
+                    log.warning("%s cannot be read back (%s: %s); %s is traced again",
+                                path, type(exc).__name__, exc, self.name)
+        exported = export.export(self._jit)(*args, **kwargs)
+        if path is not None:
+            _write(path, exported.serialize())
+        return exported
+
+
+def stored_jit(fn: Callable | None = None, *, name: str | None = None):
+    """:class:`StoredJit` of ``fn`` (named ``name``, default its module and qualified name);
+    usable as a decorator.
+    """
+    if fn is None:
+        return lambda f: stored_jit(f, name=name)
+    return StoredJit(fn, name or f"{fn.__module__}.{fn.__qualname__}")
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write a program file atomically; a cache that cannot be written is only a cost."""
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-{os.getpid()}-")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except OSError as exc:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+        log.warning("traced program %s not kept (%s); it is traced again in the next process", path, exc)
