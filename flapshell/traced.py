@@ -11,11 +11,12 @@ function and argument signature, and a later process calls the program read back
 
 Every call goes through the exported program, in the process that exports it as in those
 that read it back, and with the cache switched off too, so that every process computes the
-same bits (tests/test_runtime.py). (The exported program and ``jax.jit`` of the function
-itself differ at round-off: 727 of the 82944 entries of the paper mesh's element tangents,
-by 8e-17 of the largest.) A file's name holds a digest of the package's source, of the JAX
-version and of the float64 switch, so that a change of any of them traces again; a file that
-cannot be read back is traced and written again, with a warning.
+same bits (tests/test_traced.py, tests/test_runtime.py). (The exported program and
+``jax.jit`` of the function itself differ at round-off: 727 of the 82944 entries of the paper
+mesh's element tangents, by 8e-17 of the largest.) A file's name holds a digest of the
+package's source, of the JAX version, of the backend (a program is lowered for one platform)
+and of the float64 switch, so that a change of any of them traces again; a file that cannot
+be read back is traced and written again, with a warning.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def _digest() -> str:
         for path in sorted(_PACKAGE.rglob("*.py")):
             h.update(path.relative_to(_PACKAGE).as_posix().encode())
             h.update(path.read_bytes())
-        h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} "
+        h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} backend {jax.default_backend()} "
                  f"x64 {jax.config.jax_enable_x64}".encode())
         _DIGEST.append(h.hexdigest())
     return _DIGEST[0]
@@ -102,7 +103,13 @@ class StoredJit:
                                 path, type(exc).__name__, exc, self.name)
         exported = export.export(self._jit)(*args, **kwargs)
         if path is not None:
-            _write(path, exported.serialize())
+            try:
+                data = exported.serialize()
+            except Exception as exc:  # noqa: BLE001 - e.g. no flatbuffers: only a cost
+                log.warning("traced program %s not kept (%s: %s); it is traced again in the next "
+                            "process", path, type(exc).__name__, exc)
+            else:
+                _write(path, data)
         return exported
 
 

@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 _CHILD = """
-import json, sys
+import json, os, sys
+if os.environ.get("NO_FLATBUFFERS"):  # as if it were not installed
+    sys.modules["flatbuffers"] = None
 from typing import NamedTuple
 import numpy as np
 from flapshell.runtime import setup
@@ -43,8 +45,8 @@ print(json.dumps({"traces": len(traces)}))
 """
 
 
-def _run(tmp_path, name, cache):
-    env = dict(os.environ, FLAPSHELL_CACHE_DIR=str(cache))
+def _run(tmp_path, name, cache, **extra_env):
+    env = dict(os.environ, FLAPSHELL_CACHE_DIR=str(cache), **extra_env)
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     out = subprocess.run([sys.executable, "-c", _CHILD, str(tmp_path / f"{name}.npz")], env=env,
                          check=True, capture_output=True, text=True)
@@ -90,3 +92,13 @@ def test_a_damaged_program_file_is_traced_again_with_a_warning(tmp_path):
     assert "cannot be read back" in err and program.name in err
     traces, _, _ = _run(tmp_path, "after", cache)  # written again, whole
     assert traces == 0
+
+
+def test_without_serialization_the_program_is_not_kept_and_computes_the_same_bits(tmp_path):
+    """jax.export serializes with flatbuffers: without it, every process traces (with a
+    warning) and still calls the exported program.
+    """
+    _, first, _ = _run(tmp_path, "first", tmp_path / "cache")
+    traces, bare, err = _run(tmp_path, "bare", tmp_path / "bare", NO_FLATBUFFERS="1")
+    assert traces == 1 and _equal(first, bare)
+    assert "not kept" in err and not list((tmp_path / "bare" / "traced").glob("*.bin"))
