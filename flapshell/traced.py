@@ -6,17 +6,18 @@ build the program, lowers it, and only then finds the compiled executable in the
 compilation cache (:mod:`flapshell.runtime`). For the shell's element kernels (vmapped
 automatic-differentiation tangents) the tracing is most of the cost of a process's first
 steps: about 2 s per kernel and mesh size. :func:`stored_jit` keeps each traced and lowered
-program (a :class:`jax.export.Exported`, serialized) in ``<cache>/traced``, one file per
-function and argument signature, and a later process calls the program read back.
+program (a :class:`jax.export.Exported`, serialized) in ``<cache>/traced/<digest>``, one
+file per function and argument signature, and a later process calls the program read back.
 
 Every call goes through the exported program, in the process that exports it as in those
 that read it back, and with the cache switched off too, so that every process computes the
 same bits (tests/test_traced.py, tests/test_runtime.py). (The exported program and
 ``jax.jit`` of the function itself differ at round-off: 727 of the 82944 entries of the paper
-mesh's element tangents, by 8e-17 of the largest.) A file's name holds a digest of the
+mesh's element tangents, by 8e-17 of the largest.) The folder's name is a digest of the
 package's source, of the JAX version, of the backend (a program is lowered for one platform)
-and of the float64 switch, so that a change of any of them traces again; a file that cannot
-be read back is traced and written again, with a warning.
+and of the float64 switch, so that a change of any of them traces again (the folders of other
+digests are removed once unused for 30 days); a file that cannot be read back is traced and
+written again, with a warning.
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -39,6 +42,9 @@ log = logging.getLogger(__name__)
 
 _PACKAGE = Path(__file__).resolve().parent
 _DIGEST: list[str] = []  # the digest of the package and of JAX, computed once per process
+_TIDIED: list[bool] = []  # whether this process has tidied the programs folder
+#: days after which the programs of another code version are removed
+STALE_DAYS = 30
 
 
 def register_pytree(cls: type) -> type:
@@ -59,6 +65,29 @@ def _digest() -> str:
                  f"x64 {jax.config.jax_enable_x64}".encode())
         _DIGEST.append(h.hexdigest())
     return _DIGEST[0]
+
+
+def programs_folder() -> Path | None:
+    """``<cache>/traced/<digest>``: the programs of this package source, JAX version, backend
+    and float64 switch (None without the cache). Once per process the folder's time stamp is
+    renewed and the folders of other digests that no process has used for
+    :data:`STALE_DAYS` days are removed (those of an older version of the code).
+    """
+    root = cache_dir()
+    if root is None:
+        return None
+    folder = root / "traced" / _digest()[:20]
+    if not _TIDIED:
+        _TIDIED.append(True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            os.utime(folder)
+            for other in (root / "traced").iterdir():
+                if other != folder and time.time() - other.stat().st_mtime > STALE_DAYS * 86400:
+                    shutil.rmtree(other, ignore_errors=True) if other.is_dir() else other.unlink()
+        except OSError as exc:
+            log.warning("traced programs in %s not tidied (%s)", root / "traced", exc)
+    return folder
 
 
 def _signature(leaves: list[Any]) -> tuple:
@@ -90,11 +119,11 @@ class StoredJit:
         return call(*args, **kwargs)
 
     def _exported(self, args: tuple, kwargs: dict, key: tuple) -> export.Exported:
-        folder = cache_dir()
+        folder = programs_folder()
         path = None
         if folder is not None:
-            digest = hashlib.sha256(f"{self.name} {_digest()} {key}".encode()).hexdigest()[:24]
-            path = folder / "traced" / f"{self.name}-{digest}.bin"
+            digest = hashlib.sha256(f"{self.name} {key}".encode()).hexdigest()[:24]
+            path = folder / f"{self.name}-{digest}.bin"
             if path.is_file():
                 try:
                     return export.deserialize(bytearray(path.read_bytes()))

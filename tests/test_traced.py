@@ -63,7 +63,7 @@ def test_a_later_process_calls_the_stored_program_without_tracing_and_computes_t
     cache = tmp_path / "cache"
     traces, first, _ = _run(tmp_path, "first", cache)
     assert traces == 1
-    (program,) = (cache / "traced").glob("test.tangent-*.bin")
+    (program,) = (cache / "traced").rglob("test.tangent-*.bin")
     traces, later, _ = _run(tmp_path, "later", cache)
     assert traces == 0 and _equal(first, later)
     traces, uncached, _ = _run(tmp_path, "uncached", "none")
@@ -85,7 +85,7 @@ def test_a_later_process_calls_the_stored_program_without_tracing_and_computes_t
 def test_a_damaged_program_file_is_traced_again_with_a_warning(tmp_path):
     cache = tmp_path / "cache"
     _, first, _ = _run(tmp_path, "first", cache)
-    (program,) = (cache / "traced").glob("test.tangent-*.bin")
+    (program,) = (cache / "traced").rglob("test.tangent-*.bin")
     program.write_bytes(program.read_bytes()[:100])
     traces, again, err = _run(tmp_path, "again", cache)
     assert traces == 1 and _equal(first, again)
@@ -101,4 +101,18 @@ def test_without_serialization_the_program_is_not_kept_and_computes_the_same_bit
     _, first, _ = _run(tmp_path, "first", tmp_path / "cache")
     traces, bare, err = _run(tmp_path, "bare", tmp_path / "bare", NO_FLATBUFFERS="1")
     assert traces == 1 and _equal(first, bare)
-    assert "not kept" in err and not list((tmp_path / "bare" / "traced").glob("*.bin"))
+    assert "not kept" in err and not list((tmp_path / "bare" / "traced").rglob("*.bin"))
+
+
+def test_the_programs_of_another_code_version_are_removed_once_unused_for_30_days(tmp_path):
+    traced = tmp_path / "cache" / "traced"
+    stale, recent = traced / "0", traced / "1"
+    for folder in (stale, recent):
+        folder.mkdir(parents=True)
+        (folder / "structure.x-0.bin").write_bytes(b"an older program")
+    month = 31 * 86400
+    os.utime(stale, (stale.stat().st_atime - month, stale.stat().st_mtime - month))
+    _run(tmp_path, "first", tmp_path / "cache")
+    assert not stale.exists() and (recent / "structure.x-0.bin").is_file()
+    (current,) = [p for p in traced.iterdir() if p != recent]
+    assert list(current.glob("test.tangent-*.bin"))
