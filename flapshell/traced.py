@@ -22,11 +22,11 @@ written again, with a warning.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,13 +36,12 @@ import jax
 import jaxlib
 from jax import export
 
+from flapshell.io import atomic_write_bytes
 from flapshell.runtime import cache_dir
 
 log = logging.getLogger(__name__)
 
 _PACKAGE = Path(__file__).resolve().parent
-_DIGEST: list[str] = []  # the digest of the package and of JAX, computed once per process
-_TIDIED: list[bool] = []  # whether this process has tidied the programs folder
 #: days after which the programs of another code version are removed
 STALE_DAYS = 30
 
@@ -55,16 +54,18 @@ def register_pytree(cls: type) -> type:
     return cls
 
 
+@functools.cache
 def _digest() -> str:
-    if not _DIGEST:
-        h = hashlib.sha256()
-        for path in sorted(_PACKAGE.rglob("*.py")):
-            h.update(path.relative_to(_PACKAGE).as_posix().encode())
-            h.update(path.read_bytes())
-        h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} backend {jax.default_backend()} "
-                 f"x64 {jax.config.jax_enable_x64}".encode())
-        _DIGEST.append(h.hexdigest())
-    return _DIGEST[0]
+    """The digest of the package source, the JAX version, the backend and the float64 switch
+    (once per process).
+    """
+    h = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        h.update(path.relative_to(_PACKAGE).as_posix().encode())
+        h.update(path.read_bytes())
+    h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} backend {jax.default_backend()} "
+             f"x64 {jax.config.jax_enable_x64}".encode())
+    return h.hexdigest()
 
 
 def programs_folder() -> Path | None:
@@ -77,17 +78,23 @@ def programs_folder() -> Path | None:
     if root is None:
         return None
     folder = root / "traced" / _digest()[:20]
-    if not _TIDIED:
-        _TIDIED.append(True)
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            os.utime(folder)
-            for other in (root / "traced").iterdir():
-                if other != folder and time.time() - other.stat().st_mtime > STALE_DAYS * 86400:
-                    shutil.rmtree(other, ignore_errors=True) if other.is_dir() else other.unlink()
-        except OSError as exc:
-            log.warning("traced programs in %s not tidied (%s)", root / "traced", exc)
+    _tidy(folder)
     return folder
+
+
+@functools.cache
+def _tidy(folder: Path) -> None:
+    """Renew ``folder``'s time stamp and remove its stale siblings (:func:`programs_folder`),
+    once per process.
+    """
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        os.utime(folder)
+        for other in folder.parent.iterdir():
+            if other != folder and time.time() - other.stat().st_mtime > STALE_DAYS * 86400:
+                shutil.rmtree(other, ignore_errors=True) if other.is_dir() else other.unlink()
+    except OSError as exc:
+        log.warning("traced programs in %s not tidied (%s)", folder.parent, exc)
 
 
 def _signature(leaves: list[Any]) -> tuple:
@@ -133,12 +140,10 @@ class StoredJit:
         exported = export.export(self._jit)(*args, **kwargs)
         if path is not None:
             try:
-                data = exported.serialize()
-            except Exception as exc:  # noqa: BLE001 - e.g. no flatbuffers: only a cost
+                atomic_write_bytes(path, exported.serialize())
+            except Exception as exc:  # noqa: BLE001 - no flatbuffers, a full disk: only a cost
                 log.warning("traced program %s not kept (%s: %s); it is traced again in the next "
                             "process", path, type(exc).__name__, exc)
-            else:
-                _write(path, data)
         return exported
 
 
@@ -149,18 +154,3 @@ def stored_jit(fn: Callable | None = None, *, name: str | None = None):
     if fn is None:
         return lambda f: stored_jit(f, name=name)
     return StoredJit(fn, name or f"{fn.__module__}.{fn.__qualname__}")
-
-
-def _write(path: Path, data: bytes) -> None:
-    """Write a program file atomically; a cache that cannot be written is only a cost."""
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-{os.getpid()}-")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except OSError as exc:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
-        log.warning("traced program %s not kept (%s); it is traced again in the next process", path, exc)

@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -71,7 +70,13 @@ from flapshell.optimize.evaluator import (
 from flapshell.optimize.mma import MMASettings
 from flapshell.optimize.problems import Problem, check_case, get_problem, paper_run_settings
 from flapshell.optimize.report import convergence_table, run_summary, thickness_csv_bytes
-from flapshell.optimize.settings import RunSettings, describe_change, settings_changes, stored_settings
+from flapshell.optimize.settings import (
+    RECORD_REMEDY,
+    RunSettings,
+    describe_change,
+    settings_changes,
+    stored_settings,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -135,7 +140,7 @@ def stored_problem_record(ckpt: Path) -> dict | None:
     if not (ckpt / "problem.json").is_file() and not iteration_files(ckpt):
         return None
     return read_json(ckpt / "problem.json", ("problem", "case", "config", "mass0_kg", "CT0", "CP0"),
-                     "restore it from a copy of the run, or start the run again in another folder")
+                     RECORD_REMEDY)
 
 
 def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None,
@@ -401,8 +406,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
 
     # Products that do not need the verification run.
     atomic_write_bytes(out_dir / "thickness.csv", thickness_csv_bytes(plan.mesh, result.x * 1e-3))
-    shutil.copyfile(ckpt / "history.csv", out_dir / ".history.csv.tmp")
-    replace_file(out_dir / ".history.csv.tmp", out_dir / "history.csv")
+    atomic_write_bytes(out_dir / "history.csv", (ckpt / "history.csv").read_bytes())
     conv = convergence_table(ckpt, p, baseline, plan.schedule)
     names = list(conv)
     atomic_write_bytes(out_dir / "convergence.csv",

@@ -19,9 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from flapshell.io import read_json
+from flapshell.optimize.checkpoint import iteration_files
 from flapshell.optimize.mma import MMASettings
 
 log = logging.getLogger(__name__)
+
+#: what to do about a damaged ``settings.json`` or ``problem.json``: the records of a run that
+#: cannot be rebuilt from its other files
+RECORD_REMEDY = "restore it from a copy of the run, or start the run again in another folder"
 
 
 @dataclass(frozen=True)
@@ -108,8 +113,7 @@ def read_settings_file(path: Path) -> tuple[dict, dict, list[dict]]:
     """``settings.json`` as ``(header, bounds, segments)``: ``header`` holds the checkpoint
     format, ``bounds`` the ``xmin``, ``xmax`` lists.
     """
-    stored = read_json(path, ("xmin", "xmax", "segments"),
-                       "restore it from a copy of the run, or start the run again in another folder")
+    stored = read_json(path, ("xmin", "xmax", "segments"), RECORD_REMEDY)
     header = {"format": stored.get("format")}
     bounds = {k: stored[k] for k in ("xmin", "xmax")}
     return header, bounds, stored["segments"]
@@ -128,7 +132,7 @@ def stored_settings(out_dir, max_iter: int) -> RunSettings | None:
     iterations (a missing one beside iterations is a DamagedFileError).
     """
     path = Path(out_dir) / "settings.json"
-    if not path.is_file() and not any(Path(out_dir).glob("iterations/iter_*.npz")):
+    if not path.is_file() and not iteration_files(out_dir):
         return None
     return settings_of(read_settings_file(path)[2][-1], max_iter)
 
