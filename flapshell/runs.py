@@ -257,8 +257,8 @@ def _te_corners(P: np.ndarray) -> np.ndarray:
 
 #: Newton and coupling tolerance of the forward runs of a finite-difference check: there the values
 #: are converged to about 1e-13 relative, far below the change a step of ``fd_step`` makes (about
-#: 1e-6 of C_T), so the difference measures the gradient and not the solver (at 1e-6 without the
-#: final Newton update, the solver's own noise was a large part of such a change).
+#: 1e-6 of C_T), so the difference measures the gradient and not the solver (at 1e-6, without
+#: the final Newton update, the solver's own noise is a large part of such a change).
 FD_SOLVER_TOL = 1e-10
 
 
