@@ -128,6 +128,19 @@ def _det2(typingctx, a, b, c, d):
     return nbt.float64(nbt.float64, nbt.float64, nbt.float64, nbt.float64), codegen
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """The fused multiply-add a b + c (one rounding), emitted without fast-math flags (as :func:`_det2`)."""
+    if not all(t == nbt.float64 for t in (a, b, c)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        a_, b_, c_ = args
+        return builder.fma(a_, b_, c_)
+
+    return nbt.float64(nbt.float64, nbt.float64, nbt.float64), codegen
+
+
 # The forward kernels are bound by the divide/square-root unit (two square roots and one
 # division per point-segment pair), so their inner loops are written to vectorize: no
 # early return in the pair (the den = 0 guard is a select), and the loop runs over data
@@ -191,11 +204,14 @@ def _segment_ends(a, b, s, img):
 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
+def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, out, out_subset):
     # Points are split into n_chunks contiguous blocks, one prange iteration each; a block
     # holds its points and its velocity sums transposed (component-major, contiguous over
     # points) and adds each segment to all of them in a vectorized inner loop. The image is a
-    # second pass over the block (start m(b), end m(a)).
+    # second pass over the block (start m(b), end m(a)). The segments flagged in ``subset``
+    # are also summed into out_subset, in the same pass. The sums are explicit fused
+    # multiply-adds (_fma), so that both loops, and a call for the subset alone, give the same
+    # bits (left to fast-math, the contraction depends on the loop).
     n_p = points.shape[0]
     n_s = a.shape[0]
     n_img = 2 if mirror else 1
@@ -204,6 +220,7 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
         m = ((c + 1) * n_p) // n_chunks - i0
         x = np.empty((3, m))  # points of the block
         v = np.zeros((3, m))  # 4 pi times their velocity
+        w = np.zeros((3, m))  # 4 pi times the velocity of the subset
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -213,14 +230,25 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out):
                 continue
             for img in range(n_img):
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
-                for j in range(m):
-                    ux, uy, uz = _pair(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
-                    v[0, j] += g * ux
-                    v[1, j] += g * uy
-                    v[2, j] += g * uz
+                if subset[s]:
+                    for j in range(m):
+                        ux, uy, uz = _pair(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
+                        v[0, j] = _fma(g, ux, v[0, j])
+                        v[1, j] = _fma(g, uy, v[1, j])
+                        v[2, j] = _fma(g, uz, v[2, j])
+                        w[0, j] = _fma(g, ux, w[0, j])
+                        w[1, j] = _fma(g, uy, w[1, j])
+                        w[2, j] = _fma(g, uz, w[2, j])
+                else:
+                    for j in range(m):
+                        ux, uy, uz = _pair(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
+                        v[0, j] = _fma(g, ux, v[0, j])
+                        v[1, j] = _fma(g, uy, v[1, j])
+                        v[2, j] = _fma(g, uz, v[2, j])
         for j in range(m):
             for k in range(3):
                 out[i0 + j, k] = v[k, j] / FOUR_PI
+                out_subset[i0 + j, k] = w[k, j] / FOUR_PI
 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
@@ -276,15 +304,31 @@ def segment_velocities(points, a, b, gamma, core: float, mirror: bool = False) -
     core : m, core radius (>= 0)
     mirror : include the image segments about the X-Z plane
     """
+    return segment_velocities_and_subset(points, a, b, gamma, None, core, mirror)[0]
+
+
+def segment_velocities_and_subset(points, a, b, gamma, subset, core: float,
+                                  mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities (n_points, 3) m/s induced at ``points`` by all segments and by a subset of
+    them, in one pass over the point-segment pairs.
+
+    The first is :func:`segment_velocities` (bit for bit); the second sums the segments with
+    ``subset[s]`` true (a boolean (n_seg,) mask, or None for none) in the same order, so it
+    equals :func:`segment_velocities` of those segments bit for bit. The pressure method
+    needs both at the collocation points: the whole wake and its streamwise segments.
+    """
     points = _as_points(points, "points")
     a, b = _as_points(a, "a"), _as_points(b, "b")
     gamma = np.ascontiguousarray(gamma, dtype=np.float64)
+    n_s = a.shape[0]
+    flags = np.zeros(n_s, dtype=np.bool_) if subset is None else _as_shape(subset, (n_s,), "subset", np.bool_)
     out = np.zeros_like(points)
-    if a.shape[0] and points.shape[0]:
+    out_subset = np.zeros_like(points)
+    if n_s and points.shape[0]:
         # one block of points per thread; one block for tiny sums (not worth the thread count query)
-        n_chunks = _n_chunks(points.shape[0]) if points.shape[0] * a.shape[0] >= 4096 else 1
-        _velocities_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), n_chunks, out)
-    return out
+        n_chunks = _n_chunks(points.shape[0]) if points.shape[0] * n_s >= 4096 else 1
+        _velocities_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), n_chunks, flags, out, out_subset)
+    return out, out_subset
 
 
 def segment_normal_influence(points, normals, a, b, core: float, mirror: bool = False) -> np.ndarray:
@@ -671,8 +715,8 @@ def _n_chunks(n_points: int) -> int:
     return max(1, min(n_points, nb.get_num_threads()))
 
 
-def _as_shape(x, shape: tuple[int, ...], name: str) -> np.ndarray:
-    x = np.ascontiguousarray(x, dtype=np.float64)
+def _as_shape(x, shape: tuple[int, ...], name: str, dtype=np.float64) -> np.ndarray:
+    x = np.ascontiguousarray(x, dtype=dtype)
     if x.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {x.shape}")
     return x

@@ -25,7 +25,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg as sla
 
-from flapshell.aero.biot_savart import segment_normal_influence, segment_velocities
+from flapshell.aero.biot_savart import segment_normal_influence, segment_velocities, segment_velocities_and_subset
 from flapshell.aero.lattice import (
     PanelGeometry,
     array_namespace,
@@ -104,6 +104,7 @@ class Solution:
     gamma: np.ndarray          # (nc, ns) m^2/s
     v_kin: np.ndarray          # (nc, ns, 3) free stream minus surface velocity at collocation
     v_wake: np.ndarray         # (nc, ns, 3) wake-induced velocity at collocation
+    w_wake: np.ndarray         # (nc, ns, 3) velocity of the wake's streamwise segments there
     wake_grid: np.ndarray      # (n_rows+1, ns+1, 3) wake corners used
     wake_strengths: np.ndarray  # (n_rows, ns)
 
@@ -158,7 +159,10 @@ def solve_circulation(P: np.ndarray, V: np.ndarray, wake: Wake, params: AeroPara
     a, b = lattice_segments(geom.corners)
     C1 = segment_normal_influence(colloc, normals, a, b, params.core, params.mirror) @ ring_incidence(nc, ns)
     wa, wb, wg, wgrid = wake_segments(wake, geom.corners[-1])
-    v_wake = segment_velocities(colloc, wa, wb, wg, params.core, params.mirror)
+    # the whole wake and its streamwise segments (the pressure method's induced drag), one pass
+    stream = np.zeros(wa.shape[0], dtype=bool)
+    stream[n_spanwise_segments(wake.n_rows, ns):] = True
+    v_wake, w_wake = segment_velocities_and_subset(colloc, wa, wb, wg, stream, params.core, params.mirror)
     v_kin = params.v_inf[None, :] - collocation_points(V).reshape(-1, 3)
     rhs = -np.einsum("pk,pk->p", v_kin + v_wake, normals)
     gamma = sla.solve(C1, rhs, check_finite=False)
@@ -167,6 +171,7 @@ def solve_circulation(P: np.ndarray, V: np.ndarray, wake: Wake, params: AeroPara
         gamma=gamma.reshape(nc, ns),
         v_kin=v_kin.reshape(nc, ns, 3),
         v_wake=v_wake.reshape(nc, ns, 3),
+        w_wake=w_wake.reshape(nc, ns, 3),
         wake_grid=wgrid,
         wake_strengths=wake.strengths,
     )
@@ -248,19 +253,6 @@ def pressure_method_loads(geom: PanelGeometry, gamma, gamma_prev, v_kin, v_wake,
     return _centres_transpose(lift + drag), dp
 
 
-def streamwise_segments(geom: PanelGeometry, gamma, wake_grid, wake_strengths):
-    """(a, b, gamma) of the streamwise (chordwise) segments of wing and wake (pressure method)."""
-    nc, ns = geom.shape
-    a, b = lattice_segments(geom.corners)
-    n_sp = n_spanwise_segments(nc, ns)
-    g_w = segment_strengths(gamma)
-    wa, wb = lattice_segments(wake_grid)
-    n_wsp = n_spanwise_segments(wake_strengths.shape[0], ns)
-    g_ww = segment_strengths(wake_strengths)
-    return (np.concatenate([a[n_sp:], wa[n_wsp:]]), np.concatenate([b[n_sp:], wb[n_wsp:]]),
-            np.concatenate([g_w[n_sp:], g_ww[n_wsp:]]))
-
-
 def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, params: AeroParams) -> Loads:
     """Loads of one step by the configured force method.
 
@@ -279,10 +271,13 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
     nc, ns = geom.shape
     rho = params.rho
     if params.force_method == "pressure":
-        sa, sb, sg = streamwise_segments(geom, sol.gamma, sol.wake_grid, sol.wake_strengths)
-        w = segment_velocities(geom.collocation.reshape(-1, 3), sa, sb, sg, params.core, params.mirror)
+        # the streamwise segments of the wing here; those of the wake came with the solve
+        a, b = lattice_segments(geom.corners)
+        n_sp = n_spanwise_segments(nc, ns)
+        w = segment_velocities(geom.collocation.reshape(-1, 3), a[n_sp:], b[n_sp:],
+                               segment_strengths(sol.gamma)[n_sp:], params.core, params.mirror)
         F_nodes, dp = pressure_method_loads(geom, sol.gamma, gamma_prev, sol.v_kin, sol.v_wake,
-                                            w.reshape(nc, ns, 3), dt, rho)
+                                            w.reshape(nc, ns, 3) + sol.w_wake, dt, rho)
     elif params.force_method == "kutta-joukowski":
         a, b = lattice_segments(geom.corners)
         n_sp = n_spanwise_segments(nc, ns)

@@ -191,23 +191,26 @@ class StepLinearization:
         v_far += w_far  # the far-wake velocity sums both sets
         grad_v += grad_w
         self.colloc0 = colloc0
-        self.c = StepConstants(np.asarray(R), np.asarray(om_in), np.asarray(frame.rates(t)[0]), np.asarray(colloc0),
-                               np.asarray(grad_v), np.asarray(grad_w), np.asarray(om_f), np.asarray(omd_f))
+        # The arrays that every product of the step reads are JAX arrays, moved to the device
+        # once: a NumPy argument of a jitted product is copied at every call, and the GMRES
+        # solves call the products some twenty times per step and function.
+        self.c = StepConstants(*(jnp.asarray(z, dtype=float) for z in (R, om_in, frame.rates(t)[0], colloc0,
+                                                                       grad_v, grad_w, om_f, omd_f)))
         if r >= 1:
             w0, g0 = wake.nodes[0], wake.strengths[0]
         else:  # no wake yet: zero-strength placeholders (their cotangents are discarded)
             w0, g0 = geom.corners[-1] + np.array([1.0, 0.0, 0.0]) * rel.dt, np.zeros(ns)
         # near-field segment sets and their velocities at the collocation points
-        self.near_prim = tuple(np.asarray(z) for z in (geom.corners, s.gamma, w0, g0))
+        self.near_prim = tuple(jnp.asarray(z, dtype=float) for z in (geom.corners, s.gamma, w0, g0))
         sets = [np.asarray(z) for z in rel.near_sets_eval(*self.near_prim)]
         self.sets = [tuple(sets[3 * k:3 * k + 3]) for k in range(3)]
         v_near = [segment_velocities(colloc0, a_, b_, g_, core, mirror) for a_, b_, g_ in self.sets]
-        self.prim = tuple(np.asarray(z) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0, g0,
-                                                   v_far, w_far, *v_near))
-        self.thickness = np.asarray(thickness)
-        self.u, self.v = np.asarray(s.u), np.asarray(s.v)
-        self.res_prim = tuple(np.asarray(z) for z in (s.u, sp_.u, sp_.v, sp_.a, thickness, s.loads_body,
-                                                       sp_.loads_body))
+        self.prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0,
+                                                                 g0, v_far, w_far, *v_near))
+        self.thickness = jnp.asarray(thickness, dtype=float)
+        self.u, self.v = jnp.asarray(s.u, dtype=float), jnp.asarray(s.v, dtype=float)
+        self.res_prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, sp_.u, sp_.v, sp_.a, thickness,
+                                                                     s.loads_body, sp_.loads_body))
         # factorizations: structural Newton matrix dR_s/du (loads fixed) and the wing influence C1
         coef = jnp.array([*rel.gp, rel.dt, model.damping_alpha])
         kt_e = dynamic_tangents(model.data, model.tri_jax, np.asarray(s.u), np.asarray(sp_.u),
@@ -278,8 +281,7 @@ class StepLinearization:
         n_w = self.a_w.shape[0]
         zeros = [np.zeros_like(x) for x in self.sets[2]]
         set_bars = (ab[:n_w], bb[:n_w], gb[:n_w], ab[n_w:], bb[n_w:], gb[n_w:], *zeros)
-        cb, gam_b, w0_b, g0_b = rel.near_sets_vjp(self.near_prim, set_bars)
-        u_b = rel.geometry_vjp(self.u, self.c, (p_bar, cb))
+        u_b, gam_b, w0_b, g0_b = rel.near_field_vjp(self.near_prim, self.u, self.c, set_bars, p_bar)
         return np.asarray(u_b), np.asarray(gam_b), np.asarray(w0_b), np.asarray(g0_b)
 
     def _near_jvp(self, du, dgam, dw0, dg0):

@@ -105,10 +105,9 @@ class StepRelations:
         self.chain_vjp_y = jax.jit(self._chain_vjp_y)
         self.chain_jvp = jax.jit(self._chain_jvp)
         self.geometry_eval = jax.jit(self.geometry)
-        self.geometry_vjp = jax.jit(lambda u, c, cot: jax.vjp(lambda uu: self.geometry(uu, c), u)[1](cot)[0])
         self.geometry_jvp = jax.jit(lambda u, c, du: jax.jvp(lambda uu: self.geometry(uu, c), (u,), (du,))[1])
         self.near_sets_eval = jax.jit(self.near_sets)
-        self.near_sets_vjp = jax.jit(lambda prim, cot: jax.vjp(self.near_sets, *prim)[1](cot))
+        self.near_field_vjp = jax.jit(self._near_field_vjp)
         self.residual_vjp = jax.jit(self._residual_vjp)
         self.residual_jvp = jax.jit(self._residual_jvp)
         self.quantities_vjp = jax.jit(self._quantities_vjp)
@@ -197,6 +196,14 @@ class StepRelations:
             return self.chain(u, g, *prim[2:10], vw, vn, wn, c)[:2]
         _, f = jax.vjp(fn, prim[0], prim[1], *prim[10:13])
         return f((cot_ra, cot_f))
+
+    def _near_field_vjp(self, near_prim, u, c, set_bars, colloc_bar):
+        """Cotangents of (u, gamma, w0, g0) from those of the near-field segment sets and of the
+        collocation points: the transposes of ``near_sets`` and ``geometry`` in one product.
+        """
+        corners_bar, gamma_bar, w0_bar, g0_bar = jax.vjp(self.near_sets, *near_prim)[1](set_bars)
+        u_bar = jax.vjp(lambda uu: self.geometry(uu, c), u)[1]((colloc_bar, corners_bar))[0]
+        return u_bar, gamma_bar, w0_bar, g0_bar
 
     def _chain_jvp(self, prim, c, tan):
         return jax.jvp(lambda *p: self.chain(*p, c), prim, tan)[1]

@@ -130,18 +130,20 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
     omega, omega_dot = (np.zeros(3), np.zeros(3)) if frame is None else frame.rates(state.t + (1.0 - af) * dt)
     offset = np.zeros(3) if frame is None else np.asarray(frame.offset, dtype=float)
     t_f = state.t + (1.0 - af) * dt
-    coef = jnp.array([am, af, beta, gamma, dt, model.damping_alpha])
-    u_n, v_n, a_n = (jnp.asarray(x) for x in (state.u, state.v, state.a))
+    # The compiled kernels take NumPy arrays as they are (converting them to JAX arrays first
+    # costs a dispatch each, about a third of a residual call).
+    coef = np.array([am, af, beta, gamma, dt, model.damping_alpha])
+    u_n, v_n, a_n = (np.asarray(x, dtype=float) for x in (state.u, state.v, state.a))
     u = _start(state, dt, predictor) if u_guess is None else np.array(u_guess, dtype=float)
     u = model.to_full(model.to_free(u))
-    thickness = jnp.asarray(model.thickness)
+    thickness = np.asarray(model.thickness, dtype=float)
     res_hist, t_asm, t_fac, scale = [], 0.0, 0.0, None
-    om, omd, off = jnp.asarray(omega), jnp.asarray(omega_dot), jnp.asarray(offset)
+    om, omd, off = (np.asarray(x, dtype=float) for x in (omega, omega_dot, offset))
     args = (u_n, v_n, a_n, thickness, coef, om, omd, off)
     lu, n_factor = (factor if newton.modified else None), 0
     u_prev, nr_prev, n_back, it = None, None, 0, 0
     while True:
-        r_int, u_f, part_norms = dynamic_residual(model.data, model.tri_jax, jnp.asarray(u), *args)
+        r_int, u_f, part_norms = dynamic_residual(model.data, model.tri_jax, u, *args)
         u_f = np.asarray(u_f)
         f = _ext_at(external_force, t_f, u_f)
         rf = model.to_free(np.asarray(r_int) - f)
@@ -170,7 +172,7 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         slow = len(res_hist) > 1 and nr > newton.tangent_refresh_ratio * res_hist[-2]
         if lu is None or not newton.modified or slow:
             t0 = time.perf_counter()
-            kt_e = dynamic_tangents(model.data, model.tri_jax, jnp.asarray(u), *args)
+            kt_e = dynamic_tangents(model.data, model.tri_jax, u, *args)
             kt = model.pattern.assemble(kt_e)
             if callable(external_force) and external_jacobian is not None:
                 kt = kt - (1.0 - af) * restrict(model, load_derivative(external_jacobian, external_force, (t_f, u_f)))

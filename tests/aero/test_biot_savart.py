@@ -11,6 +11,7 @@ from flapshell.aero.biot_savart import (
     segment_normal_influence,
     segment_normal_influence_jax,
     segment_velocities,
+    segment_velocities_and_subset,
     segment_velocities_jax,
 )
 from flapshell.verification.aero import segment_midplane_speed, square_ring_centre_speed
@@ -70,6 +71,30 @@ def test_compiled_kernels_equal_jax_reference(mirror):
                                                     jnp.asarray(b), 1e-3, mirror))
     np.testing.assert_allclose(A, A_ref, rtol=1e-11, atol=1e-13 * np.abs(A_ref).max())
     np.testing.assert_allclose(A @ g, np.einsum("pk,pk->p", v, nrm), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+@pytest.mark.parametrize("n_p", [3, 128])
+def test_velocities_and_subset_equal_separate_sums_bit_for_bit(mirror, n_p):
+    """The one-pass sums of all segments and of a subset equal :func:`segment_velocities` of
+    all and of the subset alone, bit for bit (the pressure method's wake sums rely on it),
+    for one block of points and for one block per thread.
+    """
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(n_p, 3))
+    a = rng.normal(size=(300, 3))
+    b = a + 0.2 * rng.normal(size=(300, 3))
+    g = rng.normal(size=300)
+    g[::7] = 0.0  # skipped segments
+    sub = rng.random(300) < 0.4
+    v, w = segment_velocities_and_subset(pts, a, b, g, sub, 1e-3, mirror)
+    assert np.array_equal(v, segment_velocities(pts, a, b, g, 1e-3, mirror))
+    assert np.array_equal(w, segment_velocities(pts, a[sub], b[sub], g[sub], 1e-3, mirror))
+    v_ref = np.asarray(segment_velocities_jax(jnp.asarray(pts), jnp.asarray(a[sub]), jnp.asarray(b[sub]),
+                                              jnp.asarray(g[sub]), 1e-3, mirror))
+    np.testing.assert_allclose(w, v_ref, rtol=1e-11, atol=1e-13 * np.abs(v_ref).max())
+    with pytest.raises(ValueError, match="subset"):
+        segment_velocities_and_subset(pts, a, b, g, sub[:-1], 1e-3, mirror)
 
 
 def test_jax_reference_derivatives_match_finite_differences():
