@@ -8,9 +8,11 @@ controls and the factorization are :mod:`~flapshell.structure.newton`.
 
 from __future__ import annotations
 
+import logging
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
@@ -36,6 +38,8 @@ from flapshell.structure.residuals import (
 )
 
 PREDICTORS = ("newmark", "velocity", "constant")
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -191,7 +195,11 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
 
 @dataclass
 class DynamicResult:
-    """Time history: t (n+1,), u, v, a (n+1, n_nodes, 6), Newton iterations per step (n,)."""
+    """Time history: t (n+1,), u, v, a (n+1, n_nodes, 6), Newton iterations per step (n,).
+
+    substeps : for every step that was retried as smaller steps, (step, number of sub-steps)
+    (:func:`simulate`, ``min_substep``); empty when every step converged at ``dt``.
+    """
 
     t: np.ndarray
     u: np.ndarray
@@ -201,37 +209,86 @@ class DynamicResult:
     assembly_time: float = 0.0
     factor_time: float = 0.0
     n_factorizations: int = 0
+    substeps: list = field(default_factory=list)
+
+
+def _step_or_halves(model, state, dt, depth, max_depth, step_index, **kw):
+    """One step of ``dt``; where Newton fails, two steps of dt / 2 (each retried the same way,
+    down to dt / 2**max_depth). Returns (state, Newton iterations, factorizations, assembly
+    and factor times, number of steps taken).
+    """
+    try:
+        st, rep = gen_alpha_step(model, state, dt, step_index=step_index, **kw)
+        return st, rep.iterations, rep.n_factorizations, rep.assembly_time, rep.factor_time, 1
+    except NewtonConvergenceError as exc:
+        if depth == max_depth:
+            raise NewtonConvergenceError(
+                step_index, exc.iterations, exc.residual_history,
+                reason=(f"{exc.reason + '; ' if exc.reason else ''}not converged with the step cut to "
+                        f"dt / {2**depth} = {dt:.3g} s (min_substep)")) from None
+        log.info("step %s: Newton failed at dt = %.3g s; two steps of %.3g s", step_index, dt, 0.5 * dt)
+    out = [0, 0, 0.0, 0.0, 0]
+    for _ in range(2):
+        state, *rest = _step_or_halves(model, state, 0.5 * dt, depth + 1, max_depth, step_index, **kw)
+        out = [x + y for x, y in zip(out, rest, strict=True)]
+    return (state, *out)
 
 
 def simulate(model, n_steps: int, dt: float, *, spectral_radius: float = 0.8,
              frame: rot.FrameMotion | None = None, external_force=None, external_jacobian=None,
              initial: DynamicState | None = None, newton: NewtonSettings = NewtonSettings(),
-             predictor: str = "newmark", callback: Callable | None = None) -> DynamicResult:
+             predictor: str = "newmark", callback: Callable | None = None,
+             min_substep: float = 1.0 / 64) -> DynamicResult:
     """Generalized-alpha time marching of ``n_steps`` steps of ``dt`` (full-run driver).
 
-    ``callback(step, state, report)`` is called after each step. Other parameters: see
-    :func:`gen_alpha_step`. The initial state defaults to rest at t = 0 with a consistent
-    initial acceleration (:func:`initial_state`).
+    A step whose Newton solve fails is taken again as two steps of dt / 2 from the same state,
+    each retried the same way, down to ``min_substep * dt`` (a fraction in (0, 1]; 1 switches
+    the retries off); the history stays on the steps of ``dt``, and
+    ``DynamicResult.substeps`` lists the steps that needed smaller ones. Where every step
+    converges the result is that of steps of ``dt``.
+
+    ``callback(step, state, report)`` is called after each step (``report`` None for a
+    retried step). Other parameters: see :func:`gen_alpha_step`. The initial state defaults
+    to rest at t = 0 with a consistent initial acceleration (:func:`initial_state`).
     """
     if n_steps < 1 or not (dt > 0):
         raise ValueError(f"n_steps = {n_steps} must be >= 1 and dt = {dt} > 0 s")
+    if not (0.0 < min_substep <= 1.0):
+        raise ValueError(f"min_substep = {min_substep!r} must lie in (0, 1] (a fraction of dt)")
+    max_depth = int(math.floor(math.log2(1.0 / min_substep) + 1e-9))
     params = gen_alpha_parameters(spectral_radius)
     state = initial if initial is not None else initial_state(model, frame=frame, external_force=external_force)
     ts, us, vs, as_, its = [state.t], [state.u], [state.v], [state.a], []
     t_asm = t_fac = 0.0
     n_fac = 0
+    substeps = []
+    kw = dict(params=params, frame=frame, external_force=external_force, external_jacobian=external_jacobian,
+              newton=newton, predictor=predictor)
     for k in range(1, n_steps + 1):
-        state, rep = gen_alpha_step(model, state, dt, params=params, frame=frame, external_force=external_force,
-                                    external_jacobian=external_jacobian, newton=newton, predictor=predictor,
-                                    step_index=k)
+        try:
+            state, rep = gen_alpha_step(model, state, dt, step_index=k, **kw)
+            n_it, nf, ta, tf = rep.iterations, rep.n_factorizations, rep.assembly_time, rep.factor_time
+        except NewtonConvergenceError:
+            if max_depth == 0:
+                raise
+            t_next = state.t + dt
+            rep = None
+            n_it = nf = n_sub = 0
+            ta = tf = 0.0
+            for _ in range(2):
+                state, *out = _step_or_halves(model, state, 0.5 * dt, 1, max_depth, k, **kw)
+                n_it, nf, ta, tf, n_sub = (x + y for x, y in zip((n_it, nf, ta, tf, n_sub), out, strict=True))
+            substeps.append((k, n_sub))
+            state = DynamicState(t_next, state.u, state.v, state.a)  # the step's time, without round-off
         ts.append(state.t)
         us.append(state.u)
         vs.append(state.v)
         as_.append(state.a)
-        its.append(rep.iterations)
-        t_asm += rep.assembly_time
-        t_fac += rep.factor_time
-        n_fac += rep.n_factorizations
+        its.append(n_it)
+        t_asm += ta
+        t_fac += tf
+        n_fac += nf
         if callback is not None:
             callback(k, state, rep)
-    return DynamicResult(np.array(ts), np.array(us), np.array(vs), np.array(as_), np.array(its), t_asm, t_fac, n_fac)
+    return DynamicResult(np.array(ts), np.array(us), np.array(vs), np.array(as_), np.array(its), t_asm, t_fac, n_fac,
+                         substeps)

@@ -35,6 +35,7 @@ class NewtonConvergenceError(RuntimeError):
         self.step = step
         self.iterations = iterations
         self.residual_history = list(residual_history)
+        self.reason = reason
         hist = ", ".join(f"{r:.3e}" for r in self.residual_history)
         tried = f" (tried: {attempts})" if attempts else ""
         why = f" ({reason})" if reason else ""

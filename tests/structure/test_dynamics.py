@@ -57,3 +57,27 @@ def test_energy_conserved_rho1_linear_regime():
 def test_second_order_in_time():
     """Generalized-alpha is second-order accurate (Chung & Hulbert 1993)."""
     assert vs.time_convergence_order((10, 20, 40), 160)["order"] == pytest.approx(2.0, abs=0.15)
+
+
+def test_failed_step_is_retried_as_half_steps():
+    """A tip load of half the Sze (2004) sec. 3.1 P_max applied suddenly to the strip (16 x 1,
+    rho = 1, first period about 5.6 s): with dt = 0.25 s and the default Newmark predictor,
+    Newton diverges at the first step (so with retries off the march fails, as a march
+    without them did); retried as half steps (five steps of dt / 4 and dt / 8 here) it goes on,
+    the history stays on the grid of dt, and the tip deflection at both steps is within 1 % of
+    a march with 32 times smaller steps (the coarse steps' own discretization error).
+    """
+    model = vs.strip_model(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)
+    tip = nodes_where(model.nodes, 0, 10.0)
+    f = np.zeros((model.n_nodes, 6))
+    f[tip, 2] = 2.0
+    with pytest.raises(NewtonConvergenceError, match="time step 1"):
+        dynamics.simulate(model, 2, 0.25, external_force=f, min_substep=1.0)
+    res = dynamics.simulate(model, 2, 0.25, external_force=f)
+    assert [k for k, _ in res.substeps] == [1, 2] and all(n > 2 for _, n in res.substeps)
+    np.testing.assert_array_equal(res.t, [0.0, 0.25, 0.5])
+    fine = dynamics.simulate(model, 64, 0.25 / 32, external_force=f, predictor="constant")
+    assert fine.substeps == []
+    np.testing.assert_allclose(res.u[1:, tip, 2].mean(axis=1), fine.u[32::32, tip, 2].mean(axis=1), rtol=0.01)
+    with pytest.raises(ValueError, match="min_substep"):
+        dynamics.simulate(model, 2, 0.25, external_force=f, min_substep=0.0)
