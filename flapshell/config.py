@@ -137,6 +137,7 @@ class TimeConfig:
 
 
 FORCE_METHODS = ("pressure", "kutta-joukowski")
+SHEDDING = ("quarter-panel", "step-fraction")
 
 
 @dataclass(frozen=True)
@@ -151,17 +152,28 @@ class AeroConfig:
     force_method : "pressure" (unsteady Bernoulli pressure jump + induced drag from the
         streamwise segments, as the paper) or "kutta-joukowski" (rho Gamma V x dl on every
         bound segment with the local velocity, plus the unsteady term).
+    shedding : where the newest wake row is shed (the trailing ring row of the lattice):
+        "quarter-panel" (a quarter of the last panel behind the trailing edge, whatever the
+        time step) or "step-fraction" (``shedding_fraction`` of the distance the free stream
+        travels in one step, U dt, behind the trailing edge along the last panel's chord line;
+        Katz & Plotkin's program sheds at 0.2-0.3 U dt). docs/verification.md, "Shedding position".
+    shedding_fraction : the fraction of U dt with ``shedding = "step-fraction"``, in (0, 1].
     """
 
     n_free_wake: int = 10
     core_radius: float = 1e-6
     force_method: str = "pressure"
+    shedding: str = "quarter-panel"
+    shedding_fraction: float = 0.3
 
     def __post_init__(self) -> None:
         _check_int("aero", "n_free_wake", self.n_free_wake, 0, 100000)
         _check("aero", "core_radius", self.core_radius, 0.0, 1.0)
         if self.force_method not in FORCE_METHODS:
             raise ConfigError(f"aero.force_method = {self.force_method!r} is not one of {FORCE_METHODS}")
+        if self.shedding not in SHEDDING:
+            raise ConfigError(f"aero.shedding = {self.shedding!r} is not one of {SHEDDING}")
+        _check("aero", "shedding_fraction", self.shedding_fraction, 0.0, 1.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,15 @@ from tqdm import tqdm
 
 from flapshell import __version__
 from flapshell.aero.lattice import ring_corners
-from flapshell.aero.march import AeroHistory, aero_params, coefficients, flapping_motion, last_cycle_average, march
+from flapshell.aero.march import (
+    AeroHistory,
+    aero_params,
+    coefficients,
+    flapping_motion,
+    last_cycle_average,
+    march,
+    shedding_fraction,
+)
 from flapshell.config import Config, ConfigError, with_overrides
 from flapshell.coupling import (
     coefficient_summary,
@@ -124,7 +132,7 @@ def write_rigid_results(out: str | Path, cfg: Config, summary: dict, history: di
         snaps = []
         for m in marks:
             wake = hist.wakes[m]
-            grid = wake.grid(_te_corners(hist.wing_nodes[m])) if wake.n_rows else None
+            grid = wake.grid(_te_corners(hist.wing_nodes[m], cfg)) if wake.n_rows else None
             snaps.append({"label": f"t/T = {t_over_T[m]:.2f}", "wing": hist.wing_nodes[m],
                           "wake": grid, "wake_gamma": wake.strengths})
         plot_wing_wake(snaps, tmp / "wing_wake.png", title="Rigid wing and wake")
@@ -232,7 +240,7 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
             for m in marks:
                 s = res.steps[m + 1]
                 P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
-                grid = s.wake.grid(_te_corners(P)) if s.wake.n_rows else None
+                grid = s.wake.grid(_te_corners(P, cfg)) if s.wake.n_rows else None
                 snaps.append({"label": f"t/T = {tt[m]:.2f}", "wing": P, "wake": grid, "wake_gamma": s.wake.strengths})
             plot_wing_wake(snaps, tmp / "wing_wake.png", title="Flexible wing and wake")
             if vtk:
@@ -242,17 +250,17 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
                     dp_tri = np.repeat(s.delta_p.ravel(), 2)  # quad q -> triangles 2q, 2q+1
                     frames.append({"t": s.t, "wing_points": P.reshape(-1, 3), "triangles": mesh.triangles,
                                    "thickness": thickness, "pressure": dp_tri,
-                                   "wake_grid": s.wake.grid(_te_corners(P)) if s.wake.n_rows else None,
+                                   "wake_grid": s.wake.grid(_te_corners(P, cfg)) if s.wake.n_rows else None,
                                    "wake_gamma": s.wake.strengths})
                 write_vtk_series(tmp, frames)
     return RunResult(summary=summary, history=hist, aero=None)
 
 
-def _te_corners(P: np.ndarray) -> np.ndarray:
-    """(ns+1, 3) trailing-edge ring corners of the wing nodes P (nc+1, ns+1, 3): where the wake
-    grid of a figure or a VTK frame closes.
+def _te_corners(P: np.ndarray, cfg: Config) -> np.ndarray:
+    """(ns+1, 3) trailing-edge ring corners of the wing nodes P (nc+1, ns+1, 3) under ``cfg``'s
+    shedding: where the wake grid of a figure or a VTK frame closes.
     """
-    return ring_corners(P)[-1]
+    return ring_corners(P, shedding_fraction(cfg))[-1]
 
 
 #: Newton and coupling tolerance of the forward runs of a finite-difference check: there the values

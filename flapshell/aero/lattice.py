@@ -5,7 +5,9 @@ index first (leading edge row 0). Every relation here is linear in ``P`` or a sm
 of it, so a deformed wing needs no change and velocities follow by the same linear maps.
 
 * Ring corners: the leading segment of ring (i, j) lies on the quarter-chord line of panel
-  (i, j); the trailing rings extend a quarter panel behind the trailing edge.
+  (i, j); the trailing rings extend ``te_fraction`` of the last panel behind the trailing edge
+  (a quarter panel by default, :data:`QUARTER_PANEL`). That row is where the newest wake row
+  is shed (:func:`flapshell.aero.uvlm.advance_wake`).
 * Collocation points: at the three-quarter chord, mid-span of each panel.
 * Normals: cross product of the panel diagonals (unit).
 
@@ -66,11 +68,18 @@ class PanelGeometry:
         return self.areas.shape
 
 
-def ring_corners(P: np.ndarray) -> np.ndarray:
-    """(nc+1, ns+1, 3) ring corners: panel quarter-chord lines, trailing row a quarter panel aft."""
+#: the trailing ring row a quarter of the last panel behind the trailing edge (the lattice's
+#: quarter-chord rule continued; the default)
+QUARTER_PANEL = 0.25
+
+
+def ring_corners(P: np.ndarray, te_fraction: float = QUARTER_PANEL) -> np.ndarray:
+    """(nc+1, ns+1, 3) ring corners: panel quarter-chord lines, the trailing row
+    ``te_fraction`` of the last panel aft of the trailing edge, along its chord line (linear in P).
+    """
     xp = array_namespace(P)
     inner = P[:-1] + 0.25 * (P[1:] - P[:-1])
-    last = P[-1] + 0.25 * (P[-1] - P[-2])
+    last = P[-1] + te_fraction * (P[-1] - P[-2])
     return xp.concatenate([inner, last[None]], axis=0)
 
 
@@ -80,8 +89,10 @@ def collocation_points(P: np.ndarray) -> np.ndarray:
     return 0.5 * (Q[:, :-1] + Q[:, 1:])
 
 
-def panel_geometry(P: np.ndarray) -> PanelGeometry:
-    """All lattice quantities of the wing whose panel corner nodes are ``P`` (nc+1, ns+1, 3)."""
+def panel_geometry(P: np.ndarray, te_fraction: float = QUARTER_PANEL) -> PanelGeometry:
+    """All lattice quantities of the wing whose panel corner nodes are ``P`` (nc+1, ns+1, 3);
+    ``te_fraction`` places the trailing ring row (:func:`ring_corners`).
+    """
     xp = array_namespace(P)
     P = xp.asarray(P, dtype=float)
     if P.ndim != 3 or P.shape[2] != 3 or P.shape[0] < 2 or P.shape[1] < 2:
@@ -101,7 +112,7 @@ def panel_geometry(P: np.ndarray) -> PanelGeometry:
     d_chord = xp.linalg.norm(tc, axis=-1)
     d_span = xp.linalg.norm(ts, axis=-1)
     return PanelGeometry(
-        corners=ring_corners(P),
+        corners=ring_corners(P, te_fraction),
         collocation=collocation_points(P),
         normals=normals,
         areas=areas,

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flapshell.aero.lattice import QUARTER_PANEL
 from flapshell.aero.uvlm import AeroParams, Wake, advance_wake, aero_loads, solve_circulation
 from flapshell.config import Config
 from flapshell.kinematics import beta, beta_dot, body_to_inertial
@@ -41,6 +42,16 @@ class AeroHistory:
     wakes: tuple[Wake, ...]
 
 
+def shedding_fraction(cfg: Config) -> float:
+    """The trailing ring row behind the trailing edge as a fraction of the last panel
+    (``AeroParams.te_fraction``) for ``cfg.aero.shedding``: 0.25, or ``shedding_fraction`` U dt
+    over the panel chord (the chordwise spacing is uniform, :func:`flapshell.mesh.wing_mesh`).
+    """
+    if cfg.aero.shedding == "quarter-panel":
+        return QUARTER_PANEL
+    return cfg.aero.shedding_fraction * cfg.flow.velocity * cfg.dt / (cfg.wing.chord / cfg.wing.n_chord)
+
+
 def aero_params(cfg: Config) -> AeroParams:
     """Vortex-lattice settings of a run configuration (free stream along +X)."""
     return AeroParams(
@@ -50,6 +61,7 @@ def aero_params(cfg: Config) -> AeroParams:
         n_free=cfg.aero.n_free_wake,
         force_method=cfg.aero.force_method,
         mirror=True,
+        te_fraction=shedding_fraction(cfg),
     )
 
 

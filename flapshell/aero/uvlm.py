@@ -27,6 +27,7 @@ import scipy.linalg as sla
 
 from flapshell.aero.biot_savart import segment_normal_influence, segment_velocities, segment_velocities_and_subset
 from flapshell.aero.lattice import (
+    QUARTER_PANEL,
     PanelGeometry,
     array_namespace,
     collocation_points,
@@ -46,7 +47,9 @@ class AeroParams:
 
     v_inf : (3,) m/s free stream; rho : kg/m^3; core : m, segment core radius;
     n_free : newest wake rows moved with the local velocity; force_method : "pressure" or
-    "kutta-joukowski"; mirror : include the mirror wing.
+    "kutta-joukowski"; mirror : include the mirror wing; te_fraction : the trailing ring row
+    (where the newest wake row is shed) behind the trailing edge, as a fraction of the last
+    panel (:func:`~flapshell.aero.lattice.ring_corners`; :func:`shedding_fraction`).
     """
 
     v_inf: np.ndarray
@@ -55,6 +58,7 @@ class AeroParams:
     n_free: int
     force_method: str = "pressure"
     mirror: bool = True
+    te_fraction: float = QUARTER_PANEL
 
     def __post_init__(self) -> None:
         v = np.asarray(self.v_inf, dtype=float)
@@ -67,6 +71,8 @@ class AeroParams:
             raise ValueError(f"n_free = {self.n_free} must be >= 0")
         if self.core < 0:
             raise ValueError(f"core = {self.core} must be >= 0")
+        if not (0.0 < self.te_fraction <= 10.0):
+            raise ValueError(f"te_fraction = {self.te_fraction} must lie in (0, 10]")
 
 
 @dataclass(frozen=True)
@@ -152,7 +158,7 @@ def solve_circulation(P: np.ndarray, V: np.ndarray, wake: Wake, params: AeroPara
     V : (nc+1, ns+1, 3) m/s, their velocities (rigid motion plus deformation rate).
     wake : the wake at t_i (rows shed up to step i-1).
     """
-    geom = panel_geometry(P)
+    geom = panel_geometry(P, params.te_fraction)
     nc, ns = geom.shape
     colloc = geom.collocation.reshape(-1, 3)
     normals = geom.normals.reshape(-1, 3)
@@ -178,13 +184,13 @@ def solve_circulation(P: np.ndarray, V: np.ndarray, wake: Wake, params: AeroPara
 
 
 # ----------------------------------------------------------------- transposed transfer maps
-def _corners_transpose(F_R: np.ndarray) -> np.ndarray:
+def _corners_transpose(F_R: np.ndarray, te_fraction: float) -> np.ndarray:
     """Transpose of :func:`ring_corners`: forces at ring corners -> forces at panel nodes."""
     F = np.zeros_like(F_R)
     F[:-1] += 0.75 * F_R[:-1]
     F[1:] += 0.25 * F_R[:-1]
-    F[-1] += 1.25 * F_R[-1]
-    F[-2] += -0.25 * F_R[-1]
+    F[-1] += (1.0 + te_fraction) * F_R[-1]
+    F[-2] += -te_fraction * F_R[-1]
     return F
 
 
@@ -295,7 +301,7 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
         # plunge verification against Theodorsen/Garrick shows the difference.)
         g_seg = g_wing.copy()
         g_seg[n_sp - ns:n_sp] = 0.0
-        R_vel = ring_corners(V)
+        R_vel = ring_corners(V, params.te_fraction)
         sa_v, sb_v = lattice_segments(R_vel)
         v_mid = 0.5 * (sa_v + sb_v)
         v_loc = params.v_inf[None, :] - v_mid + v_ind
@@ -303,7 +309,8 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
         dp = pressure_jump(sol, gamma_prev, dt, rho)
         gdot = (sol.gamma - gamma_prev) / dt
         F_unst = (rho * gdot * geom.areas)[..., None] * geom.normals
-        F_nodes = _corners_transpose(_segment_midpoint_transpose(F_seg, nc, ns)) + _centres_transpose(F_unst)
+        F_nodes = (_corners_transpose(_segment_midpoint_transpose(F_seg, nc, ns), params.te_fraction)
+                   + _centres_transpose(F_unst))
     else:
         raise ValueError(f"force_method = {params.force_method!r} is not 'pressure' or 'kutta-joukowski'")
     force = F_nodes.sum(axis=(0, 1))

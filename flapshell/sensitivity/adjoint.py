@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from flapshell.aero.march import shedding_fraction
 from flapshell.config import Config, ConfigError
 from flapshell.coupling import CoupledResult
 from flapshell.sensitivity.linearization import SolveStats, StepLinearization, StepQuantities, StepState
@@ -119,7 +120,7 @@ def step_relations(run: CoupledResult) -> StepRelations:
         gp = gen_alpha_parameters(cfg.solver.spectral_radius)
         rel = StepRelations(run.model, cfg.wing.n_chord, cfg.wing.n_span, cfg.dt, gp,
                             np.array([cfg.flow.velocity, 0.0, 0.0]), cfg.flow.density, cfg.aero.core_radius, True,
-                            run.frame.offset)
+                            run.frame.offset, shedding_fraction(cfg))
         if len(_RELATIONS) >= 8:
             _RELATIONS.pop(next(iter(_RELATIONS)))
         _RELATIONS[key] = rel

@@ -167,7 +167,7 @@ class StepLinearization:
         om_f, omd_f = frame.rates(sp_.t + (1.0 - af) * rel.dt)
         # converged geometry (NumPy, the forward relations)
         x = (model.nodes + s.u[:, :3] + np.asarray(rel.offset)) @ R.T
-        geom = panel_geometry(x.reshape(nc + 1, ns + 1, 3))
+        geom = panel_geometry(x.reshape(nc + 1, ns + 1, 3), rel.te_fraction)
         self.corners = geom.corners
         colloc0 = geom.collocation.reshape(-1, 3)
         normals = geom.normals.reshape(-1, 3)

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from flapshell.aero.lattice import (
+    QUARTER_PANEL,
     collocation_points,
     lattice_segments,
     n_spanwise_segments,
@@ -89,15 +90,18 @@ class StepRelations:
         takes the thickness as an argument).
     nc, ns : lattice shape. dt : s. gp : generalized-alpha parameters.
     v_inf : (3,) m/s; rho : kg/m^3; core : m; mirror : bool; offset : (3,) m root offset.
+    te_fraction : the trailing ring row behind the trailing edge, as a fraction of the last
+        panel (the run's ``AeroParams.te_fraction``).
     """
 
     def __init__(self, model, nc: int, ns: int, dt: float, gp, v_inf, rho: float, core: float,
-                 mirror: bool, offset):
+                 mirror: bool, offset, te_fraction: float = QUARTER_PANEL):
         self.model = model
         self.nc, self.ns, self.dt, self.gp = nc, ns, float(dt), gp
         self.v_inf = jnp.asarray(v_inf, dtype=float)
         self.rho, self.core, self.mirror = float(rho), float(core), bool(mirror)
         self.offset = jnp.asarray(offset, dtype=float)
+        self.te_fraction = float(te_fraction)
         self.X = jnp.asarray(model.nodes)
         self.alpha = model.damping_alpha
         self.chain_eval = jax.jit(self.chain)
@@ -123,7 +127,7 @@ class StepRelations:
     def geometry(self, u, c: StepConstants):
         """Collocation points (nc ns, 3) and ring corners (nc+1, ns+1, 3) of the configuration u."""
         P, _ = self._inertial(u, jnp.zeros_like(u), c)
-        return collocation_points(P).reshape(-1, 3), ring_corners(P)
+        return collocation_points(P).reshape(-1, 3), ring_corners(P, self.te_fraction)
 
     def near_sets(self, corners, gamma, w0, g0):
         """(a, b, g) of the three near-field segment sets (NEAR_SETS), linear in the inputs."""
@@ -145,7 +149,7 @@ class StepRelations:
         am, af, beta_, gamma_ = self.gp
         v, a = newmark_update(u, u_p, v_p, a_p, self.dt, beta_, gamma_)
         P, Vg = self._inertial(u, v, c)
-        geom = panel_geometry(P)
+        geom = panel_geometry(P, self.te_fraction)
         colloc = geom.collocation.reshape(-1, 3)
         dc = colloc - c.colloc0
         v_far_loc = v_far + jnp.einsum("pij,pj->pi", c.grad_v, dc)

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.special import hankel2
 
 from flapshell.aero.biot_savart import segment_velocities
+from flapshell.aero.lattice import QUARTER_PANEL
 from flapshell.aero.march import march
 from flapshell.aero.uvlm import AeroParams
 from flapshell.verification.records import Record
@@ -160,11 +161,14 @@ def plunge_theory(k: float, h0_over_b: float) -> dict[str, float]:
 
 
 def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.1, nc: int = 4,
-           ns: int = 16, half_span: float = 8.0, steps_per_cycle: int = 40, n_cycles: int = 4) -> dict[str, float]:
+           ns: int = 16, half_span: float = 8.0, steps_per_cycle: int = 40, n_cycles: int = 4,
+           shedding_fraction: float | None = None) -> dict[str, float]:
     """Small-amplitude harmonic plunge of an AR = 16 flat wing; section loads at the symmetry plane.
 
     Returns the last-cycle mean thrust and power coefficients and the lift amplitude of the
     root section (the most two-dimensional one), per unit span, on the chord.
+    ``shedding_fraction`` None sheds a quarter panel behind the trailing edge, a number that
+    fraction of U dt (``aero.shedding``).
     """
     chord, U = 1.0, 1.0
     h0 = h0_over_c * chord
@@ -179,9 +183,12 @@ def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.
         V[..., 2] = h0 * omega * math.cos(omega * t)
         return P, V
 
-    prm = AeroParams(v_inf=np.array([U, 0.0, 0.0]), rho=1.0, core=CORE, n_free=0, force_method=force_method)
+    dt = T / steps_per_cycle
+    te = QUARTER_PANEL if shedding_fraction is None else shedding_fraction * U * dt / (chord / nc)
+    prm = AeroParams(v_inf=np.array([U, 0.0, 0.0]), rho=1.0, core=CORE, n_free=0, force_method=force_method,
+                     te_fraction=te)
     n = steps_per_cycle * n_cycles
-    h = march(motion, n, T / steps_per_cycle, prm, ns)
+    h = march(motion, n, dt, prm, ns)
     db = half_span / ns
     q = 0.5 * U * U
     f_root = 2.0 * h.nodal_forces[:, :, 0, :].sum(axis=1) / (q * chord * db)  # (n, 3)

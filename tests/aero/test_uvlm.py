@@ -74,6 +74,25 @@ def test_plunge_against_theodorsen_and_garrick(method):
     assert p["CT"] > 0
 
 
+@pytest.mark.parametrize("method", ["pressure", "kutta-joukowski"])
+def test_step_fraction_shedding_plunge_is_step_converged_at_k01(method):
+    """Shedding at 0.3 U dt (``aero.shedding = "step-fraction"``), plunge at k = 0.1, h0 = 0.1 c,
+    AR = 16: the lift amplitude moves by under 0.5 % from 40 to 80 steps per cycle (a quarter
+    panel: by more than 5 %, the shedding position's first-order error) and lies within 1 % of
+    Theodorsen (NACA Rep. 496), the mean power within 2 % of Garrick (NACA Rep. 567); the
+    Kutta-Joukowski mean thrust within 2 % of Garrick too (the pressure method's is 8 % high).
+    """
+    th = va.plunge_theory(0.1, 0.2)
+    p40, p80 = (va.plunge(method, k=0.1, steps_per_cycle=n, shedding_fraction=0.3) for n in (40, 80))
+    assert abs(p80["CL_amp"] / p40["CL_amp"] - 1) < 0.005
+    q40, q80 = (va.plunge(method, k=0.1, steps_per_cycle=n) for n in (40, 80))
+    assert abs(q80["CL_amp"] / q40["CL_amp"] - 1) > 0.05
+    assert p80["CL_amp"] == pytest.approx(th["CL_amp"], rel=0.01)
+    assert p80["CP"] == pytest.approx(th["CP"], rel=0.02)
+    if method == "kutta-joukowski":
+        assert p80["CT"] == pytest.approx(th["CT"], rel=0.02)
+
+
 def test_theodorsen_function_known_values():
     """C(k) at k = 0.2: F = 0.7276, G = -0.1886 (Bisplinghoff, Ashley & Halfman, Table 5-1)."""
     C = va.theodorsen(0.2)

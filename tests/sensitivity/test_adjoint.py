@@ -99,3 +99,20 @@ def test_bad_input_is_refused_before_work():
         evaluate(cfg, -coarse_thickness())
     with pytest.raises(ConfigError, match="functions"):
         evaluate(cfg, coarse_thickness(), functions=("thrust",))
+
+
+def test_step_fraction_shedding_gradient_matches_central_difference(direction):
+    """With ``aero.shedding = "step-fraction"`` (the trailing ring row 0.3 U dt behind the
+    trailing edge) the adjoint follows the same lattice: C_T and C_P gradients along the seeded
+    direction against a central difference of the full run, relative 1e-5.
+    """
+    cfg = with_overrides(coarse_config(), aero={"shedding": "step-fraction"})
+    h0 = coarse_thickness()
+    res = evaluate(cfg, h0, functions=("CT", "CP"))
+    vp = evaluate(cfg, h0 + EPS * direction, functions=()).values
+    vm = evaluate(cfg, h0 - EPS * direction, functions=()).values
+    base = evaluate(coarse_config(), h0, functions=()).values
+    for k in ("CT", "CP"):
+        fd = (vp[k] - vm[k]) / (2 * EPS)
+        assert res.gradients[k] @ direction == pytest.approx(fd, rel=1e-5), k
+        assert abs(res.values[k] / base[k] - 1.0) > 1e-4, k  # the option does move the result
