@@ -430,46 +430,43 @@ def _pair_jvp(px, py, pz, ax, ay, az, bx, by, bz, dpx, dpy, dpz, dax, day, daz, 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_dot, eps2, mirror,
-                           out, out_dot):
+                           n_chunks, out, out_dot):
+    # The block structure of _velocities_kernel: a block of points and their tangents held
+    # transposed, each segment (and then its image, whose tangents are chained through
+    # m = diag(1, -1, 1) like its end points) added to all of them in a vectorized loop
+    # (explicit fused multiply-adds).
     n_p = points.shape[0]
     n_s = a.shape[0]
-    for i in nb.prange(n_p):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        dpx, dpy, dpz = points_dot[i, 0], points_dot[i, 1], points_dot[i, 2]
-        vx = 0.0
-        vy = 0.0
-        vz = 0.0
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
+    n_img = 2 if mirror else 1
+    for c in nb.prange(n_chunks):
+        i0 = (c * n_p) // n_chunks
+        m = ((c + 1) * n_p) // n_chunks - i0
+        x = np.empty((6, m))  # points and their tangents
+        acc = np.zeros((6, m))  # 4 pi times the velocity (rows 0-2) and its tangent (3-5)
+        for j in range(m):
+            for k in range(3):
+                x[k, j] = points[i0 + j, k]
+                x[3 + k, j] = points_dot[i0 + j, k]
         for s in range(n_s):
             g = gamma[s]
             gd = gamma_dot[s]
-            ux, uy, uz, wx, wy, wz = _pair_jvp(px, py, pz, a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2],
-                                               dpx, dpy, dpz, a_dot[s, 0], a_dot[s, 1], a_dot[s, 2],
-                                               b_dot[s, 0], b_dot[s, 1], b_dot[s, 2], eps2)
-            if mirror:
-                mx, my, mz, nx, ny, nz = _pair_jvp(px, py, pz, b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2],
-                                                   dpx, dpy, dpz, b_dot[s, 0], -b_dot[s, 1], b_dot[s, 2],
-                                                   a_dot[s, 0], -a_dot[s, 1], a_dot[s, 2], eps2)
-                ux += mx
-                uy += my
-                uz += mz
-                wx += nx
-                wy += ny
-                wz += nz
-            vx += g * ux
-            vy += g * uy
-            vz += g * uz
-            tx += g * wx + gd * ux
-            ty += g * wy + gd * uy
-            tz += g * wz + gd * uz
-        out[i, 0] = vx / FOUR_PI
-        out[i, 1] = vy / FOUR_PI
-        out[i, 2] = vz / FOUR_PI
-        out_dot[i, 0] = tx / FOUR_PI
-        out_dot[i, 1] = ty / FOUR_PI
-        out_dot[i, 2] = tz / FOUR_PI
+            for img in range(n_img):
+                ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
+                dax, day, daz, dbx, dby, dbz = _segment_ends(a_dot, b_dot, s, img)
+                for j in range(m):
+                    ux, uy, uz, wx, wy, wz = _pair_jvp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
+                                                       x[3, j], x[4, j], x[5, j], dax, day, daz, dbx, dby, dbz,
+                                                       eps2)
+                    acc[0, j] = _fma(g, ux, acc[0, j])
+                    acc[1, j] = _fma(g, uy, acc[1, j])
+                    acc[2, j] = _fma(g, uz, acc[2, j])
+                    acc[3, j] = _fma(gd, ux, _fma(g, wx, acc[3, j]))
+                    acc[4, j] = _fma(gd, uy, _fma(g, wy, acc[4, j]))
+                    acc[5, j] = _fma(gd, uz, _fma(g, wz, acc[5, j]))
+        for j in range(m):
+            for k in range(3):
+                out[i0 + j, k] = acc[k, j] / FOUR_PI
+                out_dot[i0 + j, k] = acc[3 + k, j] / FOUR_PI
 
 
 @nb.njit(inline="always")
@@ -626,8 +623,9 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
 
 
 @nb.njit(inline="always", fastmath=FASTMATH)
-def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
-    """U = (4 pi) velocity per unit circulation; adds g du_j/dp_k to G[j, k] (3 x 3).
+def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2):
+    """U = (4 pi) velocity per unit circulation and its gradient du_j/dp_k (row-major, 9
+    values): 12 scalars.
 
     The tangent of :func:`_pair_jvp` along dp = e_k (segment fixed): s1 = s2 = e_k, s0 = 0,
     so dc = r0 x e_k, dden = 2 c.dc, dD_i = (r0_k - (D_i / n_i) r_i,k) / n_i; the shared
@@ -636,59 +634,67 @@ def _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G):
     r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z, cx, cy, cz, den = _pair_geometry(
         px, py, pz, ax, ay, az, bx, by, bz, eps2)
     if den <= 0.0:
-        return 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     inv_den, i1, i2, d1, d2, k = _pair_factors(r1x, r1y, r1z, r2x, r2y, r2z, r0x, r0y, r0z,
                                                den, eps2)
     h1 = d1 * i1
     h2 = d2 * i2
     # direction x: dc = (0, r0z, -r0y)
-    dk = ((r0x - h1 * r1x) * i1 - (r0x - h2 * r2x) * i2
-          - k * 2.0 * (cy * r0z - cz * r0y)) * inv_den
-    G[0, 0] += g * (cx * dk)
-    G[1, 0] += g * (k * r0z + cy * dk)
-    G[2, 0] += g * (-k * r0y + cz * dk)
+    dkx = ((r0x - h1 * r1x) * i1 - (r0x - h2 * r2x) * i2
+           - k * 2.0 * (cy * r0z - cz * r0y)) * inv_den
     # direction y: dc = (-r0z, 0, r0x)
-    dk = ((r0y - h1 * r1y) * i1 - (r0y - h2 * r2y) * i2
-          - k * 2.0 * (cz * r0x - cx * r0z)) * inv_den
-    G[0, 1] += g * (-k * r0z + cx * dk)
-    G[1, 1] += g * (cy * dk)
-    G[2, 1] += g * (k * r0x + cz * dk)
+    dky = ((r0y - h1 * r1y) * i1 - (r0y - h2 * r2y) * i2
+           - k * 2.0 * (cz * r0x - cx * r0z)) * inv_den
     # direction z: dc = (r0y, -r0x, 0)
-    dk = ((r0z - h1 * r1z) * i1 - (r0z - h2 * r2z) * i2
-          - k * 2.0 * (cx * r0y - cy * r0x)) * inv_den
-    G[0, 2] += g * (k * r0y + cx * dk)
-    G[1, 2] += g * (-k * r0x + cy * dk)
-    G[2, 2] += g * (cz * dk)
-    return cx * k, cy * k, cz * k
+    dkz = ((r0z - h1 * r1z) * i1 - (r0z - h2 * r2z) * i2
+           - k * 2.0 * (cx * r0y - cy * r0x)) * inv_den
+    return (cx * k, cy * k, cz * k,
+            cx * dkx, -k * r0z + cx * dky, k * r0y + cx * dkz,
+            k * r0z + cy * dkx, cy * dky, -k * r0x + cy * dkz,
+            -k * r0y + cz * dkx, k * r0x + cz * dky, cz * dkz)
 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, out, grad):
+def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out, grad):
+    # The block structure of _velocities_kernel: a block of points held transposed, each
+    # segment added to all of them in a vectorized loop (12 sums per point: the velocity and
+    # its 3 x 3 gradient, explicit fused multiply-adds), the image a second pass.
     n_p = points.shape[0]
     n_s = a.shape[0]
     n_img = 2 if mirror else 1
-    for i in nb.prange(n_p):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        G = np.zeros((3, 3))  # 4 pi times the gradient at this point
-        vx = 0.0
-        vy = 0.0
-        vz = 0.0
+    for c in nb.prange(n_chunks):
+        i0 = (c * n_p) // n_chunks
+        m = ((c + 1) * n_p) // n_chunks - i0
+        x = np.empty((3, m))
+        acc = np.zeros((12, m))  # 4 pi times the velocity (rows 0-2) and the gradient (3-11)
+        for j in range(m):
+            for k in range(3):
+                x[k, j] = points[i0 + j, k]
         for s in range(n_s):
             g = gamma[s]
             if g == 0.0:
                 continue
             for img in range(n_img):
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
-                ux, uy, uz = _pair_grad(px, py, pz, ax, ay, az, bx, by, bz, eps2, g, G)
-                vx += g * ux
-                vy += g * uy
-                vz += g * uz
-        out[i, 0] = vx / FOUR_PI
-        out[i, 1] = vy / FOUR_PI
-        out[i, 2] = vz / FOUR_PI
-        for j in range(3):
-            for m in range(3):
-                grad[i, j, m] = G[j, m] / FOUR_PI
+                for j in range(m):
+                    t = _pair_grad(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
+                    acc[0, j] = _fma(g, t[0], acc[0, j])
+                    acc[1, j] = _fma(g, t[1], acc[1, j])
+                    acc[2, j] = _fma(g, t[2], acc[2, j])
+                    acc[3, j] = _fma(g, t[3], acc[3, j])
+                    acc[4, j] = _fma(g, t[4], acc[4, j])
+                    acc[5, j] = _fma(g, t[5], acc[5, j])
+                    acc[6, j] = _fma(g, t[6], acc[6, j])
+                    acc[7, j] = _fma(g, t[7], acc[7, j])
+                    acc[8, j] = _fma(g, t[8], acc[8, j])
+                    acc[9, j] = _fma(g, t[9], acc[9, j])
+                    acc[10, j] = _fma(g, t[10], acc[10, j])
+                    acc[11, j] = _fma(g, t[11], acc[11, j])
+        for j in range(m):
+            for k in range(3):
+                out[i0 + j, k] = acc[k, j] / FOUR_PI
+            for k in range(9):
+                grad[i0 + j, k // 3, k % 3] = acc[3 + k, j] / FOUR_PI
 
 
 def segment_velocity_gradients(points, a, b, gamma, core: float,
@@ -707,7 +713,7 @@ def segment_velocity_gradients(points, a, b, gamma, core: float,
     out = np.zeros_like(points)
     grad = np.zeros((n_p, 3, 3))
     if n_s and n_p:
-        _velocity_gradients_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), out, grad)
+        _velocity_gradients_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), _n_chunks(n_p), out, grad)
     return out, grad
 
 
@@ -756,7 +762,7 @@ def segment_velocities_jvp(points, a, b, gamma, core: float, mirror: bool,
     out_dot = np.zeros_like(points)
     if n_s and n_p:
         _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_dot,
-                               float(core) ** 2, bool(mirror), out, out_dot)
+                               float(core) ** 2, bool(mirror), _n_chunks(n_p), out, out_dot)
     return out, out_dot
 
 
