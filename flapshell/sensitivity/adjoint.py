@@ -159,13 +159,30 @@ def adjoint_gradients(run: CoupledResult, functions=LINEAR, tol: float = 1e-10,
     progress : optional callable(i) called once per step (i counts down from N).
     """
     cfg = run.config
+    specs = {k: ((lambda i, k=k: objective_weights(k, cfg, i)), None) for k in tuple(functions)}
+    return adjoint_sweeps(run, specs, tol=tol, progress=progress)
+
+
+def adjoint_sweeps(run: CoupledResult, specs: dict, tol: float = 1e-10,
+                   progress=None) -> tuple[dict, SweepReport]:
+    """Backward sweeps of functions of the stored run, one per entry of ``specs``, every step's
+    linearization shared by all of them.
+
+    ``specs[name] = (weights, u_cotangent)``: ``weights(i)`` the :class:`StepQuantities`
+    weights of step i's quantities in the function (i = 0..N), ``u_cotangent(i)`` None or the
+    (n_nodes, 6) derivative of the function with respect to u_i through anything else (e.g. a
+    stress aggregate, :mod:`~flapshell.sensitivity.stress`), or None for no such term.
+    Returns {name: (n_el,) gradient of the terms the sweep sees}: the caller adds any explicit
+    thickness dependence of its own terms.
+    """
+    cfg = run.config
     check_gradient_config(cfg)
     t0 = time.perf_counter()
     rel = step_relations(run)
     model = run.model
     thickness = np.asarray(model.thickness, dtype=float)
     N, nc, ns = cfg.time.n_steps, cfg.wing.n_chord, cfg.wing.n_span
-    functions = tuple(functions)
+    functions = tuple(specs)
     sbar = {k: _zero_state(model, nc, ns, N) for k in functions}
     lam = {k: None for k in functions}
     grads = {k: np.zeros_like(thickness) for k in functions}
@@ -173,7 +190,11 @@ def adjoint_gradients(run: CoupledResult, functions=LINEAR, tol: float = 1e-10,
     for i in range(N, 0, -1):
         lin = StepLinearization(rel, run, i, jnp.asarray(thickness), cfg, tol)
         for k in functions:
-            sbar[k], tb, lam[k] = lin.vjp(sbar[k], objective_weights(k, cfg, i), stats, lam[k])
+            weights, u_cot = specs[k]
+            extra = None if u_cot is None else u_cot(i)
+            if extra is not None:
+                sbar[k] = sbar[k]._replace(u=sbar[k].u + extra)
+            sbar[k], tb, lam[k] = lin.vjp(sbar[k], weights(i), stats, lam[k])
             grads[k] += tb
         if progress is not None:
             progress(i)
@@ -183,7 +204,7 @@ def adjoint_gradients(run: CoupledResult, functions=LINEAR, tol: float = 1e-10,
     m_free = model.mass_matrix()
     lu = spla.splu(m_free.tocsc())
     for k in functions:
-        w0 = objective_weights(k, cfg, 0)
+        w0 = specs[k][0](0)
         _, _, tq = rel.quantities_vjp(jnp.asarray(s0.u), jnp.asarray(s0.v), jnp.asarray(thickness), om0,
                                       (jnp.asarray(w0.SE), jnp.asarray(w0.KE), jnp.asarray(w0.PD)))
         grads[k] += np.asarray(tq)

@@ -58,14 +58,15 @@ def kinetic_energies(model, d, v, omega=(0.0, 0.0, 0.0), offset=(0.0, 0.0, 0.0),
             "coupling": float(total - rigid - deform)}
 
 
-def _element_surface_von_mises(x_el, de, t, e, nu):
+def element_surface_von_mises(x_el, de, t, e, nu):
+    """(2,) Pa von Mises stress of one element at its centroid, bottom and top surface (JAX)."""
     q = cr.deformational_dofs(x_el, de)
     xl = cr.local_coordinates(x_el)
     s = el.surface_stresses(xl, q, t, e, nu)
     return el.von_mises(s)  # (2,) bottom, top
 
 
-_von_mises_all = stored_jit(jax.vmap(_element_surface_von_mises, in_axes=(0, 0, 0, None, None)),
+_von_mises_all = stored_jit(jax.vmap(element_surface_von_mises, in_axes=(0, 0, 0, None, None)),
                             name="structure.von_mises")
 
 

@@ -1,0 +1,50 @@
+"""The KS stress aggregate and its adjoint gradient (coarse case, fast).
+
+* The aggregate bounds the true peak of the window from above, within scale ln(n) / rho.
+* Adjoint gradient . d against a central finite difference of the aggregate of full coupled
+  runs (forward runs converged to 1e-12) along a seeded random direction: relative 1e-5.
+* The stresses it aggregates are those that ``simulate`` reports (von_mises_surfaces).
+"""
+
+import numpy as np
+import pytest
+
+from flapshell.config import ConfigError
+from flapshell.coupling import simulate_coupled
+from flapshell.sensitivity.stress import ks_aggregate, stress_aggregate, stress_gradient, window_steps
+from flapshell.structure.outputs import von_mises_history
+
+from .conftest import coarse_config, coarse_thickness
+
+EPS = 1e-3
+
+
+def test_ks_aggregate_bounds_and_weights():
+    """max <= KS <= max + scale ln(n) / rho; the weights are the softmax (sum 1); a single
+    dominant value gives KS -> max as rho grows.
+    """
+    v = np.array([1.0e7, 2.0e7, 5.0e7, 4.9e7])
+    for rho in (10.0, 100.0, 1000.0):
+        ks, w = ks_aggregate(v, rho, 1e8)
+        assert v.max() <= ks <= v.max() + 1e8 * np.log(v.size) / rho
+        assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
+    assert ks_aggregate(v, 1e4, 1e8)[0] == pytest.approx(5e7, rel=1e-4)
+    with pytest.raises(ConfigError, match="rho"):
+        ks_aggregate(v, 0.0, 1e8)
+    with pytest.raises(ConfigError, match="window"):
+        window_steps(20, 20, "first-cycle")
+
+
+def test_stress_gradient_matches_central_difference(coarse_run):
+    run = coarse_run["run"]
+    agg, g, rep = stress_gradient(run, rho=50.0, scale=1e7)
+    vm = von_mises_history(run.model, np.array([s.u for s in run.steps]))
+    assert agg.peak == pytest.approx(vm[1:].max(), rel=1e-12)
+    assert agg.peak <= agg.value <= agg.bound
+    d = 1e-4 * np.random.default_rng(3).standard_normal(16)
+    h0 = coarse_thickness()
+    kp, km = (stress_aggregate(simulate_coupled(coarse_config(), thickness=h0 + s * EPS * d), rho=50.0,
+                               scale=1e7)[0].value for s in (1.0, -1.0))
+    fd = (kp - km) / (2 * EPS)
+    assert g @ d == pytest.approx(fd, rel=1e-5)
+    assert rep.max_residual <= 1e-9
