@@ -25,12 +25,20 @@ from flapshell.coupling import (
 )
 from flapshell.mesh import wing_mesh
 from flapshell.runtime import setup
-from flapshell.sensitivity.adjoint import LINEAR, SweepReport, adjoint_gradients, check_gradient_config
-from flapshell.sensitivity.linearization import AdjointConvergenceError
+from flapshell.sensitivity.adjoint import LINEAR, SweepReport, adjoint_sweeps, check_gradient_config, objective_weights
+from flapshell.sensitivity.linearization import AdjointConvergenceError, StepQuantities
+from flapshell.sensitivity.stress import stress_aggregate, stress_cotangents
 from flapshell.structure.newton import NewtonConvergenceError
 
-#: functions with gradients: the three linear last-cycle averages, efficiency and mass
-FUNCTIONS = ("CT", "CP", "CL", "eta", "mass")
+#: functions with gradients: the three linear last-cycle averages, efficiency, mass and the
+#: KS aggregate of the surface von Mises stress over the last cycle ("stress", Pa,
+#: :data:`STRESS_AGGREGATE`)
+FUNCTIONS = ("CT", "CP", "CL", "eta", "mass", "stress")
+#: the settings of the "stress" function (:func:`flapshell.sensitivity.stress.stress_aggregate`):
+#: the stresses in units of the 80 MPa matrix-cracking limit the paper quotes, rho = 100 (the
+#: aggregate exceeds the peak by at most ln(n) / rho of the scale, far less where few values
+#: sit near the peak: docs/sensitivity.md), the periodic last cycle
+STRESS_AGGREGATE = {"rho": 100.0, "scale": 80e6, "window": "last-cycle"}
 #: The failed solves of an evaluation, each naming the time step and the residuals: the shell
 #: Newton, the coupling sub-iterations, and a gradient's step solve. The command line reports
 #: them (exit code 3) and the optimizer counts them as failed evaluations.
@@ -111,16 +119,24 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     hist = coupled_histories(run)
     summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
     mass, g_mass = mass_and_gradient(cfg, thickness)
+    agg, ks_weights, window = stress_aggregate(run, **STRESS_AGGREGATE)
     values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
-              "mass": mass}
+              "mass": mass, "stress": agg.value}
     summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
                "n_steps": cfg.time.n_steps}
     need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
+    specs = {k: ((lambda i, k=k: objective_weights(k, cfg, i)), None) for k in need}
+    if "stress" in functions:
+        u_bar, t_bar = stress_cotangents(run, ks_weights, window)
+        zero = StepQuantities(force=np.zeros(3), power=0.0, SE=0.0, KE=0.0, PD=0.0)
+        specs["stress"] = ((lambda i: zero), u_bar.get)
     grads: dict = {}
     report = SweepReport(0.0)
-    if need:
+    if specs:
         cb = (lambda i: progress("adjoint", i)) if progress is not None else None
-        grads, report = adjoint_gradients(run, need, tol=tol, progress=cb)
+        grads, report = adjoint_sweeps(run, specs, tol=tol, progress=cb)
+    if "stress" in functions:
+        grads["stress"] = grads["stress"] + t_bar
     if "eta" in functions:
         ct, cp = values["CT"], values["CP"]
         grads["eta"] = (grads["CT"] * cp - ct * grads["CP"]) / cp**2

@@ -112,12 +112,10 @@ def stress_aggregate(run: CoupledResult, rho: float = 50.0, scale: float = 1e8,
     return agg, w, steps
 
 
-def stress_gradient(run: CoupledResult, rho: float = 50.0, scale: float = 1e8, window: str = "last-cycle",
-                    tol: float = 1e-10) -> tuple[StressAggregate, np.ndarray, SweepReport]:
-    """The aggregate of ``run`` and its gradient dKS/dthickness (n_el,) Pa/m: one adjoint sweep
-    whose per-step input is the cotangent dKS/du_i of the window's steps (module docstring).
+def stress_cotangents(run: CoupledResult, weights: np.ndarray, steps) -> tuple[dict, np.ndarray]:
+    """dKS/du_i {step i: (n_nodes, 6)} over the window's ``steps`` and the explicit dKS/dthickness
+    (n_el,), from the aggregate's weights dKS/dsigma (n_window, n_el, 2) (:func:`stress_aggregate`).
     """
-    agg, w, steps = stress_aggregate(run, rho, scale, window)
     model = run.model
     m = model.material
     args = (model.data.x_el, model.tri_jax)
@@ -125,9 +123,19 @@ def stress_gradient(run: CoupledResult, rho: float = 50.0, scale: float = 1e8, w
     u_bar, t_bar = {}, np.zeros(model.n_elements)
     for n, i in enumerate(steps):
         du, dt_ = _von_mises_vjp(*args, jnp.asarray(run.steps[i].u), t, m.youngs_modulus, m.poisson_ratio,
-                                 jnp.asarray(w[n]))
+                                 jnp.asarray(weights[n]))
         u_bar[i] = np.asarray(du)
         t_bar += np.asarray(dt_)
+    return u_bar, t_bar
+
+
+def stress_gradient(run: CoupledResult, rho: float = 50.0, scale: float = 1e8, window: str = "last-cycle",
+                    tol: float = 1e-10) -> tuple[StressAggregate, np.ndarray, SweepReport]:
+    """The aggregate of ``run`` and its gradient dKS/dthickness (n_el,) Pa/m: one adjoint sweep
+    whose per-step input is the cotangent dKS/du_i of the window's steps (module docstring).
+    """
+    agg, w, steps = stress_aggregate(run, rho, scale, window)
+    u_bar, t_bar = stress_cotangents(run, w, steps)
     zero = StepQuantities(force=np.zeros(3), power=0.0, SE=0.0, KE=0.0, PD=0.0)
     grads, report = adjoint_sweeps(run, {"KS": (lambda i: zero, u_bar.get)}, tol=tol)
     return agg, grads["KS"] + t_bar, report

@@ -48,3 +48,17 @@ def test_stress_gradient_matches_central_difference(coarse_run):
     fd = (kp - km) / (2 * EPS)
     assert g @ d == pytest.approx(fd, rel=1e-5)
     assert rep.max_residual <= 1e-9
+
+
+def test_evaluate_differentiates_the_stress_with_the_other_functions(coarse_run):
+    """``evaluate(..., functions=(..., "stress"))``: the value is the aggregate with the
+    evaluator's settings, and the gradient, from the sweep it shares with C_T, equals the one
+    of a sweep of its own.
+    """
+    from flapshell.sensitivity import evaluate
+    from flapshell.sensitivity.evaluate import STRESS_AGGREGATE
+
+    ev = evaluate(coarse_config(), coarse_thickness(), functions=("CT", "stress"))
+    agg, g, _ = stress_gradient(coarse_run["run"], **STRESS_AGGREGATE)
+    assert ev.values["stress"] == pytest.approx(agg.value, rel=1e-12)
+    np.testing.assert_allclose(ev.gradients["stress"], g, rtol=1e-9, atol=1e-9 * np.abs(g).max())
