@@ -13,12 +13,12 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from flapshell.cli.options import build_config, open_unit_float, positive_int, reporter
+from flapshell.cli.options import build_config, checked, open_unit_float, positive_int, reporter
 from flapshell.config import CASES, Config, ConfigError
 from flapshell.optimize.case import optimize_case
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.mma import MMASettings
-from flapshell.optimize.problems import PROBLEMS, describe_active
+from flapshell.optimize.problems import PROBLEMS, describe_active, with_stress_limit
 from flapshell.optimize.reproduce import reproduce
 from flapshell.sensitivity import SOLVE_FAILURES
 
@@ -46,16 +46,19 @@ def _run(call):
 
 def cmd_optimize(args: argparse.Namespace) -> int:
     """``flapshell optimize``: one of the paper's problems for one case."""
-    out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}"
+    limit = args.stress_limit
+    tag = "" if limit is None else f"-stress{limit / 1e6:g}MPa"
+    out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}{tag}"
+    problem = with_stress_limit(args.problem, limit)
     res, status = _run(lambda: optimize_case(
-        build_config(args), args.case, args.problem, out, max_iter=args.max_iter, resume=args.resume,
+        build_config(args), args.case, problem, out, max_iter=args.max_iter, resume=args.resume,
         evaluate=args.evaluate_fn, progress=reporter(args), forward=args.forward_fn,
         solver_tol=args.gradient_solver_tol, mma_overrides=dict(args.mma) if args.mma else None))
     if status is not None:
         return status
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
-    print(f"case {s['case']}, {s['problem']} (Eq. {s['equation']}): {s['iterations']} iterations, "
+    print(f"case {s['case']}, {problem.label} (Eq. {s['equation']}): {s['iterations']} iterations, "
           f"{'converged' if s['converged'] else 'NOT converged'}"
           + (f" ({s['stop_reason']})" if s["stop_reason"] else ""))
     print(f"{'':>18} {'baseline':>12} {'optimum':>12} {'change':>9}")
@@ -128,6 +131,11 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="max-thrust: Eq. (28), Table 2; min-power: Eq. (29), Table 3")
     o.add_argument("--max-iter", type=positive_int("--max-iter"), default=50, metavar="K",
                    help="maximum MMA iterations (default 50)")
+    o.add_argument("--stress-limit", metavar="PA",
+                   type=checked("--stress-limit", float, "a number (Pa)", lambda v: 1e5 <= v <= 1e10,
+                                "lie in [1e5, 1e10] Pa"),
+                   help="also constrain the last cycle's von Mises stress (its KS aggregate, an upper "
+                        "bound of the peak) to this limit, e.g. 80e6 (not in the paper)")
     o.add_argument("--resume", action="store_true",
                    help="continue the optimization checkpointed in --out")
     o.add_argument("--out", metavar="DIR", help="run folder (default results/optimize/case<N>-<problem>)")

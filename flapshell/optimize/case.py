@@ -164,7 +164,8 @@ def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None
 
 def problem_record(cfg: Config, problem: Problem, baseline: Baseline) -> dict:
     """The ``checkpoint/problem.json`` of a run (without its tolerance schedule)."""
-    return {"problem": problem.name, "case": cfg.case, "config": config_record(cfg),
+    return {"problem": problem.name, "stress_limit_Pa": problem.stress_limit_Pa, "case": cfg.case,
+            "config": config_record(cfg),
             "mass0_kg": baseline.mass_kg, "CT0": baseline.CT, "CP0": baseline.CP}
 
 
@@ -190,7 +191,7 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
     settings = _run_settings(settings, int(max_iter), ckpt if resume else None, mma_overrides)
     stored_problem = stored_problem_record(ckpt) if resume else None
     if stored_problem is not None:
-        mine = {"problem": p.name, "case": case, "config": config_record(cfg)}
+        mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "case": case, "config": config_record(cfg)}
         theirs = {k: stored_problem.get(k) for k in mine}
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
@@ -280,7 +281,7 @@ def _verify(plan: CasePlan, result: MMAResult, thickness: np.ndarray, forward: F
     except DamagedFileError as exc:  # a record of a run that can be made again
         logger.warning("%s %s; the verification run is made again", exc.path, exc.problem)
         reused = False
-    case, name = plan.cfg.case, plan.problem.name
+    case, name = plan.cfg.case, plan.problem.label
     if reused:
         say(f"case {case}, {name}: verification run of this design reused from {out}")
         return stored["summary"], True
@@ -294,13 +295,13 @@ def _write_figures(plan: CasePlan, conv: dict, baseline: Baseline, thickness: np
                    changes: list[dict]) -> None:
     p, case, out_dir = plan.problem, plan.cfg.case, plan.out_dir
     figures.plot_convergence(conv, p.name, baseline.CT, baseline.CP, out_dir / ".convergence.png",
-                             title=f"Case {case}, {p.name} (Eq. {p.equation})",
+                             title=f"Case {case}, {p.label} (Eq. {p.equation})",
                              changes=[(c["from_iteration"] + 0.5, describe_change(c))
                                       for c in changes])
     replace_file(out_dir / ".convergence.png", out_dir / "convergence.png")
     figures.plot_thickness_maps(plan.mesh, {p.name: thickness}, out_dir / ".thickness_map.png",
                                 bounds_mm=plan.bounds, clamped=clamped_nodes(plan.mesh, case),
-                                title=f"Case {case}: {p.name} thickness (mm)")
+                                title=f"Case {case}: {p.label} thickness (mm)")
     replace_file(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
 
 
@@ -390,7 +391,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     t_baseline = time.perf_counter() - t0
     _record_problem(plan, baseline, say)
     xmin, xmax = plan.bounds
-    say(f"case {cfg.case}, {p.name} (Eq. {p.equation}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
+    say(f"case {cfg.case}, {p.label} (Eq. {p.equation}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
         f"CT0 = {baseline.CT:.6g}, CP0 = {baseline.CP:.6g}; bounds [{xmin}, {xmax}] mm, "
         f"{plan.mesh.n_elements} design variables")
 
@@ -400,7 +401,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     settings = stored_settings(ckpt, plan.settings.max_iter)  # a finished run keeps its own
     changes = settings_changes(ckpt)
     t_opt = time.perf_counter() - t0
-    say(f"case {cfg.case}, {p.name}: {result.iterations} iterations, "
+    say(f"case {cfg.case}, {p.label}: {result.iterations} iterations, "
         f"{'converged' if result.converged else 'not converged'} ({result.reason}), "
         f"kkt = {result.kkt:.3e}")
 
@@ -438,5 +439,5 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
                 for r in read_evaluations(ckpt / "evaluations.jsonl") if not r.get("failed"))),
             "note": "wall_time_s is this call's (a resumed run counts from the restart)"}
     atomic_write_bytes(out_dir / "summary.json", json_bytes(summary))
-    say(f"case {cfg.case}, {p.name}: results written to {out_dir}")
+    say(f"case {cfg.case}, {p.label}: results written to {out_dir}")
     return OptimizationOutcome(summary=summary, result=result, thickness_m=thickness, out_dir=out_dir)

@@ -294,10 +294,18 @@ class MMAEvaluate:
             f0, df0 = cp / b.CP, grads["CP"] / b.CP
             fval = np.array([mass / b.mass_kg - 1.0, 1.0 - ct / b.CT])
             dfdx = np.stack([dmass / b.mass_kg, -grads["CT"] / b.CT])
+        ks = math.nan
+        if p.stress_limit_Pa is not None:
+            ks = float(ev.values["stress"])
+            if not math.isfinite(ks):
+                raise self._fail(x, "non-finite stress aggregate at this design")
+            fval = np.append(fval, ks / p.stress_limit_Pa - 1.0)
+            dfdx = np.vstack([dfdx, grads["stress"] / p.stress_limit_Pa])
         summary = getattr(ev, "summary", None) or {}
         vm = summary.get("max_von_mises_Pa", math.nan)
         rec = {"call": self.n_calls, "x_sha1": design_key(x), "failed": False, "CT_ave": ct,
                "CP_ave": cp, "eta": eta, "mass_kg": mass, "max_von_mises_Pa": float(vm),
+               **({"stress_ks_Pa": ks} if p.stress_limit_Pa is not None else {}),
                "newton_tol": self.cfg.solver.newton_tol,
                "coupling_tol": self.cfg.solver.coupling_tol,
                "forward_time_s": float(getattr(ev, "forward_time", math.nan)),

@@ -21,6 +21,9 @@ Scaling (what MMA sees)
   the baseline;
 * constraints ``g_1 = mass / mass0 - 1 <= 0`` and (Eq. 29) ``g_2 = 1 - CT_ave / CT0 <= 0``:
   fractions of the limit, so ``feas_tol = 1e-4`` means 0.01 % of ``mass0`` or ``CT0``;
+  with a stress limit (:func:`with_stress_limit`, not in the paper) also
+  ``g_stress = KS / limit - 1 <= 0``, KS the aggregate of the surface von Mises stress over
+  the last cycle (:mod:`flapshell.sensitivity.stress`, an upper bound of its peak), last;
 * gradients by the chain rule, ``d/dx_j = 1e-3 d/dt_j`` (``t_j`` in m).
 
 MMA's own scaling is therefore off (``MMASettings.scaling = "none"``); see
@@ -99,7 +102,9 @@ class Problem:
     name : ``"max-thrust"`` (Eq. 28) or ``"min-power"`` (Eq. 29).
     objective : ``"CT"`` or ``"CP"`` (last-cycle averages, paper Eq. 27).
     maximize : True for Eq. (28).
-    constraints : ``("mass",)`` or ``("mass", "thrust")``, in the order of MMA's ``f_i``.
+    constraints : ``("mass",)`` or ``("mass", "thrust")``, in the order of MMA's ``f_i``, and
+        ``"stress"`` last with a stress limit.
+    stress_limit_Pa : None, or the limit of the stress aggregate (:func:`with_stress_limit`).
     """
 
     name: str
@@ -108,6 +113,7 @@ class Problem:
     maximize: bool
     constraints: tuple[str, ...]
     description: str
+    stress_limit_Pa: float | None = None
 
     def bounds_mm(self, case: int) -> tuple[float, float]:
         """``(x_min, x_max)`` in mm for ``case`` (paper Table 2 or 3)."""
@@ -117,7 +123,15 @@ class Problem:
     @property
     def functions(self) -> tuple[str, ...]:
         """Functions whose gradients the evaluator must return (mass is closed form here)."""
-        return ("CT",) if self.name == "max-thrust" else ("CT", "CP")
+        base = ("CT",) if self.name == "max-thrust" else ("CT", "CP")
+        return base + (("stress",) if self.stress_limit_Pa is not None else ())
+
+    @property
+    def label(self) -> str:
+        """The problem's name, with its stress limit: ``"max-thrust, stress <= 80 MPa"``."""
+        if self.stress_limit_Pa is None:
+            return self.name
+        return f"{self.name}, stress <= {self.stress_limit_Pa / 1e6:g} MPa"
 
 
 PROBLEMS = {
@@ -135,6 +149,22 @@ def get_problem(name: str | Problem) -> Problem:
     if name not in PROBLEMS:
         raise ValueError(f"problem = {name!r} is not one of {tuple(PROBLEMS)}")
     return PROBLEMS[name]
+
+
+def with_stress_limit(problem: str | Problem, limit_pa: float | None) -> Problem:
+    """``problem`` with the constraint ``KS / limit_pa - 1 <= 0`` on the aggregate of the surface
+    von Mises stress over the last cycle (``limit_pa`` None: the problem as it is). The
+    aggregate bounds the peak from above, so a design that meets it meets the limit.
+    """
+    p = get_problem(problem)
+    if limit_pa is None:
+        return p
+    v = float(limit_pa)
+    if not (math.isfinite(v) and 1e5 <= v <= 1e10):
+        raise ValueError(f"stress limit = {limit_pa!r} Pa must lie in [1e5, 1e10]")
+    base = get_problem(p.name)
+    return Problem(base.name, base.equation, base.objective, base.maximize, base.constraints + ("stress",),
+                   f"{base.description}, KS(von Mises, last cycle) <= {v / 1e6:g} MPa", v)
 
 
 def check_case(case) -> int:

@@ -139,12 +139,16 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
     optimizer = {"mass_kg": mass, "CT_ave": float(ct_opt), "CP_ave": float(cp_opt),
                  "eta": float(eta_opt),
                  "max_von_mises_Pa": last_eval["max_von_mises_Pa"] if last_eval else math.nan}
+    limit_pa = STRESS_LIMIT_PA if p.stress_limit_Pa is None else p.stress_limit_Pa
     constraints = []
     for i, name in enumerate(p.constraints):
         g = float(fval[i])
         if name == "mass":
             c = {"name": "mass", "expression": "mass / mass0 - 1 <= 0", "value_g": mass * 1e3,
                  "limit_g": baseline.mass_kg * 1e3}
+        elif name == "stress":
+            c = {"name": "stress", "expression": "KS(von Mises, last cycle) / limit - 1 <= 0",
+                 "value_Pa": (1.0 + g) * p.stress_limit_Pa, "limit_Pa": p.stress_limit_Pa}
         else:
             c = {"name": "thrust", "expression": "1 - CT_ave / CT0 <= 0", "value": float(ct_opt),
                  "limit": baseline.CT}
@@ -173,6 +177,7 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
            "distribution": design_features(mesh, thickness), "x_sha1": design_key(result.x)}
     return {
         "problem": p.name, "equation": p.equation, "description": p.description,
+        "stress_limit_Pa": p.stress_limit_Pa,
         "case": cfg.case, "n_design_variables": mesh.n_elements, "bounds_mm": [xmin, xmax],
         "units": "mass in kg (both wings); CT_ave, CP_ave, eta last-cycle averages (paper Eq. 27, "
                  "from the verification run); stress in Pa",
@@ -203,13 +208,17 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
                    "baseline_max_von_mises_Pa": baseline.max_von_mises_Pa,
                    "baseline_last_cycle_max_von_mises_Pa": float(
                        baseline.summary["max_von_mises_last_cycle_Pa"]),
-                   "limit_Pa": STRESS_LIMIT_PA,
-                   "below_limit": bool(verified["max_von_mises_Pa"] < STRESS_LIMIT_PA),
-                   "last_cycle_below_limit": bool(vm_last < STRESS_LIMIT_PA),
-                   "note": "matrix cracking of carbon-fibre plain weave (paper section 6); "
-                           "not a constraint of Eqs. (28)/(29), monitored only. "
-                           "max_von_mises_Pa: over the whole run, whose first cycle is the "
-                           "start-up from rest; last_cycle: the periodic response"},
+                   "limit_Pa": limit_pa,
+                   "below_limit": bool(verified["max_von_mises_Pa"] < limit_pa),
+                   "last_cycle_below_limit": bool(vm_last < limit_pa),
+                   "constrained": p.stress_limit_Pa is not None,
+                   "note": ("the last cycle's stress aggregate is constrained to the limit; the "
+                            "verification run's last-cycle peak is checked against it. "
+                            if p.stress_limit_Pa is not None else
+                            "matrix cracking of carbon-fibre plain weave (paper section 6); "
+                            "not a constraint of Eqs. (28)/(29), monitored only. ")
+                           + "max_von_mises_Pa: over the whole run, whose first cycle is the "
+                             "start-up from rest; last_cycle: the periodic response"},
         "verification": {"values": verified, "optimizer_last_evaluation": optimizer,
                          "relative_difference": rel, "tolerance": VERIFY_TOL,
                          **({"not_compared": not_compared} if not_compared else {}),

@@ -80,6 +80,15 @@ def von_mises(x_mm: np.ndarray) -> float:
     return float(20e6 * 0.5 / np.min(x_mm))
 
 
+def stress(cfg: Config, x_mm: np.ndarray):
+    """A smooth stand-in for the stress aggregate (Pa), 20e6 sum_j w_j (0.5 / x_j)^2 (20 MPa at
+    the uniform 0.5 mm wing, higher where the wing is thinned), and its gradient per mm.
+    """
+    w, _, _ = _data(cfg)
+    r = 0.5 / x_mm
+    return float(20e6 * np.sum(w * r**2)), -2.0 * 20e6 * w * r**2 / x_mm
+
+
 @dataclass
 class FakePhysics:
     """``evaluate`` and ``forward`` callables of the fake physics; failures can be injected.
@@ -113,9 +122,10 @@ class FakePhysics:
         if self.calls in self.nan_calls:
             ct = math.nan
         m = mass_kg(cfg, x)
-        values = {"CT": ct, "CP": cp, "eta": ct / cp, "CL": 0.0, "mass": m}
+        ks, dks = stress(cfg, x)
+        values = {"CT": ct, "CP": cp, "eta": ct / cp, "CL": 0.0, "mass": m, "stress": ks}
         grads = {"CT": dct * 1e3, "CP": dcp * 1e3, "eta": (dct * cp - ct * dcp) / cp**2 * 1e3,
-                 "mass": np.full(x.size, m / x.sum() * 1e3)}
+                 "mass": np.full(x.size, m / x.sum() * 1e3), "stress": dks * 1e3}
         summary = {"CT_ave": ct, "CP_ave": cp, "eta": ct / cp, "mass_kg": m,
                    "max_von_mises_Pa": von_mises(x)}
         return FakeEvaluation(values, {k: grads[k] for k in functions}, summary, 0.01, 0.02)

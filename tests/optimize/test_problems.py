@@ -11,7 +11,7 @@ import logging
 
 import numpy as np
 import pytest
-from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, min_power_optimum
+from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, min_power_optimum, stress
 
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import CouplingConvergenceError
@@ -30,6 +30,7 @@ from flapshell.optimize.problems import (
     get_problem,
     paper_run_settings,
     uniform_mass,
+    with_stress_limit,
 )
 from flapshell.sensitivity import AdjointConvergenceError
 
@@ -465,3 +466,57 @@ def test_resume_of_a_finished_run_repeats_nothing(tmp_path):
     assert (fp.calls, fp.forward_calls) == calls
     strip = lambda s: {k: v for k, v in s.items() if k != "timing"}  # noqa: E731
     assert strip(first.summary) == strip(again.summary)
+
+
+def test_max_thrust_with_a_stress_limit_reaches_the_constrained_optimum(tmp_path):
+    """Eq. (28) with the stress constraint KS / limit - 1 <= 0, the limit between the uniform
+    wing's stress and that of the unconstrained optimum: MMA ends at the constrained optimum
+    that SciPy's SLSQP finds independently (C_T to 1e-5, the design to 0.01 mm), with the
+    stress constraint active and met, and less thrust than without it.
+    """
+    from scipy.optimize import minimize
+
+    x_free = max_thrust_optimum(CFG, 0.3, 2.0)
+    s_free = stress(CFG, x_free)[0]
+    limit = 0.5 * (20e6 + s_free)
+    assert s_free > limit > 20e6
+    problem = with_stress_limit("max-thrust", limit)
+    assert problem.constraints == ("mass", "stress") and problem.functions == ("CT", "stress")
+    fp = FakePhysics()
+    out = optimize_case(CFG, 1, problem, tmp_path / "run", max_iter=60, evaluate=fp.evaluate,
+                        forward=fp.forward)
+    s = out.summary
+    m0 = uniform_mass(CFG)
+    ref = minimize(lambda x: -ct_cp(CFG, x)[0], np.full(N_EL, 0.5), jac=lambda x: -ct_cp(CFG, x)[2],
+                   bounds=[(0.3, 2.0)] * N_EL, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500},
+                   constraints=[{"type": "ineq", "fun": lambda x: 1.0 - stress(CFG, x)[0] / limit,
+                                 "jac": lambda x: -stress(CFG, x)[1] / limit},
+                                {"type": "ineq", "fun": lambda x: 1.0 - mass_of(x) / m0,
+                                 "jac": lambda x: -dmass_of(x) / m0}])
+    assert ref.success
+    assert s["converged"]
+    assert s["optimum"]["CT_ave"] == pytest.approx(ct_cp(CFG, ref.x)[0], rel=1e-5)
+    np.testing.assert_allclose(out.thickness_m * 1e3, ref.x, atol=0.01)
+    names = [c["name"] for c in s["constraints"]]
+    assert names == ["mass", "stress"] and "stress" in s["active_constraints"]
+    st = s["constraints"][1]
+    assert st["satisfied"] and st["limit_Pa"] == limit and st["value_Pa"] <= limit * (1 + 1e-4)
+    assert s["stress_limit_Pa"] == limit and s["stress"]["constrained"]
+    assert s["optimum"]["CT_ave"] < ct_cp(CFG, x_free)[0]
+    with pytest.raises(ValueError, match="stress_limit_Pa"):
+        optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=60, resume=True, evaluate=fp.evaluate,
+                      forward=fp.forward)
+    with pytest.raises(ValueError, match="stress limit"):
+        with_stress_limit("max-thrust", -1.0)
+
+
+def mass_of(x_mm):
+    from fake_physics import mass_kg
+
+    return mass_kg(CFG, x_mm)
+
+
+def dmass_of(x_mm):
+    from flapshell.optimize.problems import element_mass_gradient
+
+    return element_mass_gradient(CFG) * 1e-3
