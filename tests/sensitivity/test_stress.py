@@ -20,7 +20,7 @@ EPS = 1e-3
 
 
 def test_ks_aggregate_bounds_and_weights():
-    """max <= KS <= max + scale ln(n) / rho; the weights are the softmax (sum 1); a single
+    """The aggregate lies in [max, max + scale ln(n) / rho]; the weights are the softmax (sum 1); a single
     dominant value gives KS -> max as rho grows.
     """
     v = np.array([1.0e7, 2.0e7, 5.0e7, 4.9e7])
