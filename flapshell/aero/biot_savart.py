@@ -678,18 +678,8 @@ def _velocity_gradients_kernel(points, a, b, gamma, eps2, mirror, n_chunks, out,
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 for j in range(m):
                     t = _pair_grad(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
-                    acc[0, j] = _fma(g, t[0], acc[0, j])
-                    acc[1, j] = _fma(g, t[1], acc[1, j])
-                    acc[2, j] = _fma(g, t[2], acc[2, j])
-                    acc[3, j] = _fma(g, t[3], acc[3, j])
-                    acc[4, j] = _fma(g, t[4], acc[4, j])
-                    acc[5, j] = _fma(g, t[5], acc[5, j])
-                    acc[6, j] = _fma(g, t[6], acc[6, j])
-                    acc[7, j] = _fma(g, t[7], acc[7, j])
-                    acc[8, j] = _fma(g, t[8], acc[8, j])
-                    acc[9, j] = _fma(g, t[9], acc[9, j])
-                    acc[10, j] = _fma(g, t[10], acc[10, j])
-                    acc[11, j] = _fma(g, t[11], acc[11, j])
+                    for r in range(12):
+                        acc[r, j] = _fma(g, t[r], acc[r, j])
         for j in range(m):
             for k in range(3):
                 out[i0 + j, k] = acc[k, j] / FOUR_PI
