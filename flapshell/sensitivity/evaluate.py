@@ -76,7 +76,8 @@ class Evaluation:
 
 
 def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=("CT", "CP", "eta", "mass"),
-             progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None) -> Evaluation:
+             progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None,
+             stress_scale: float | None = None) -> Evaluation:
     """Forward run of ``thickness`` and the adjoint gradients of ``functions``.
 
     Parameters
@@ -88,6 +89,9 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     progress : optional callable(stage: str, i: int) for progress reports.
     tol : relative tolerance of the per-step linear solves of the adjoint.
     keep_run : keep the forward CoupledResult in ``Evaluation.run``.
+    stress_scale : Pa, the scale of the "stress" aggregate in place of
+        ``STRESS_AGGREGATE["scale"]`` (a stress constraint uses its limit, so that the
+        aggregate's excess over the peak is a fraction of the limit).
     warm_start : optional :class:`~flapshell.coupling.WarmStart` of a nearby design (e.g. the
         previous optimization iterate's ``Evaluation.warm_start``): the forward run's starting
         points (:func:`~flapshell.coupling.simulate_coupled`); the values and gradients are
@@ -119,7 +123,8 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     hist = coupled_histories(run)
     summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
     mass, g_mass = mass_and_gradient(cfg, thickness)
-    agg, ks_weights, window = stress_aggregate(run, **STRESS_AGGREGATE)
+    ks_settings = STRESS_AGGREGATE if stress_scale is None else {**STRESS_AGGREGATE, "scale": float(stress_scale)}
+    agg, ks_weights, window = stress_aggregate(run, **ks_settings)
     values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
               "mass": mass, "stress": agg.value}
     summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,

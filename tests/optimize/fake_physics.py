@@ -106,12 +106,14 @@ class FakePhysics:
     requested: list = field(default_factory=list)
     tolerances: list = field(default_factory=list)  # (newton_tol, coupling_tol) per evaluation
     forward_tolerances: list = field(default_factory=list)
+    stress_scales: list = field(default_factory=list)  # the stress_scale of each evaluation
 
     def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
-                 progress=None):
+                 progress=None, stress_scale=None):
 
         self.calls += 1
         self.requested.append(tuple(functions))
+        self.stress_scales.append(stress_scale)
         self.tolerances.append((cfg.solver.newton_tol, cfg.solver.coupling_tol))
         if self.calls == self.interrupt_call:
             raise Interrupted()
@@ -204,7 +206,7 @@ class WarmFakePhysics(FakePhysics):
     delay: float = 0.0
 
     def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
-                 progress=None, warm_start=None):
+                 progress=None, warm_start=None, stress_scale=None):
         self.received.append(None if warm_start is None else warm_start.u.tobytes())
         if self.delay:
             time.sleep(self.delay)

@@ -503,6 +503,7 @@ def test_max_thrust_with_a_stress_limit_reaches_the_constrained_optimum(tmp_path
     assert st["satisfied"] and st["limit_Pa"] == limit and st["value_Pa"] <= limit * (1 + 1e-4)
     assert s["stress_limit_Pa"] == limit and s["stress"]["constrained"]
     assert s["optimum"]["CT_ave"] < ct_cp(CFG, x_free)[0]
+    assert set(fp.stress_scales) == {limit}  # the aggregate in units of the limit
     with pytest.raises(ValueError, match="stress_limit_Pa"):
         optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=60, resume=True, evaluate=fp.evaluate,
                       forward=fp.forward)
