@@ -32,3 +32,46 @@ def test_von_mises_pure_bending():
     d[:, 4] = kappa * nodes[:, 0]  # theta_y = -w_x
     vm = outputs.von_mises_surfaces(model, d)
     np.testing.assert_allclose(vm, 1e9 * kappa * 0.5e-2, rtol=1e-4)
+
+
+def _paper_wing_nu0():
+    """The paper wing on the optimizer's 16 x 8 mesh, case 1 (root edge clamped), 0.5 mm,
+    E = 40 GPa, nu = 0 (so that the plate bends as a beam and 6 M / (b h^2) is exact).
+    """
+    from flapshell.config import Config, with_overrides
+    from flapshell.mesh import wing_mesh
+    from flapshell.structure.flapping import wing_model
+
+    cfg = with_overrides(Config(), material={"poisson_ratio": 0.0})
+    return cfg, wing_mesh(cfg.wing), wing_model(cfg, case=1)
+
+
+def test_von_mises_on_the_optimizer_mesh_against_beam_bending():
+    """The stress the stress aggregate and ``simulate`` see (``von_mises_surfaces``), on the
+    optimizer's mesh: a tip line load P (linear) gives at each element's centroid the beam
+    bending stress 6 P (L - y_c) / (c h^2) (both surfaces; Euler-Bernoulli, nu = 0) within
+    2 % away from the last three rows (measured: 0.6-0.9 % in the root half, up to 1.5 % where
+    the moment is small; c chord, h thickness, L span). P is tiny because the stress
+    recovery is the corotational (nonlinear) one: at a linear solution it adds the membrane
+    strain of the rotations, of order E theta^2 / 2, which at P = 1e-3 N already reaches
+    tens of percent of the bending stress near the tip.
+    """
+    from flapshell.structure.statics import linear_static
+
+    cfg, mesh, model = _paper_wing_nu0()
+    c, L, h = cfg.wing.chord, cfg.wing.length, cfg.material.thickness
+    tip = np.flatnonzero(np.isclose(mesh.nodes[:, 1], L))
+    w = np.ones(tip.size)
+    xs = mesh.nodes[tip, 0]
+    w[(xs == xs.min()) | (xs == xs.max())] = 0.5
+    yc = mesh.element_centroids()[:, 1]
+    inner = yc < L - 3 * L / cfg.wing.n_span  # away from the loaded tip rows
+    P = 1e-6  # N
+    f = np.zeros((model.n_nodes, 6))
+    f[tip, 2] = P * w / w.sum()
+    vm = outputs.von_mises_surfaces(model, linear_static(model, f))
+    sigma = 6.0 * P * (L - yc) / (c * h**2)
+    np.testing.assert_allclose(vm[inner, 0], sigma[inner], rtol=0.02)
+    np.testing.assert_allclose(vm[inner, 1], sigma[inner], rtol=0.02)
+    root = yc < L / 2
+    np.testing.assert_allclose(vm[root], np.column_stack([sigma, sigma])[root], rtol=0.01)
