@@ -158,9 +158,12 @@ def adjoint_gradients(run: CoupledResult, functions=LINEAR, tol: float = 1e-10,
     tol : relative residual of each step's transposed coupled linear solve.
     progress : optional callable(i) called once per step (i counts down from N).
     """
-    cfg = run.config
-    specs = {k: ((lambda i, k=k: objective_weights(k, cfg, i)), None) for k in tuple(functions)}
-    return adjoint_sweeps(run, specs, tol=tol, progress=progress)
+    return adjoint_sweeps(run, linear_specs(run.config, functions), tol=tol, progress=progress)
+
+
+def linear_specs(cfg: Config, functions) -> dict:
+    """The :func:`adjoint_sweeps` specs of the linear objectives ``functions`` (:data:`LINEAR`)."""
+    return {k: ((lambda i, k=k: objective_weights(k, cfg, i)), None) for k in tuple(functions)}
 
 
 def adjoint_sweeps(run: CoupledResult, specs: dict, tol: float = 1e-10,

@@ -25,9 +25,9 @@ from flapshell.coupling import (
 )
 from flapshell.mesh import wing_mesh
 from flapshell.runtime import setup
-from flapshell.sensitivity.adjoint import LINEAR, SweepReport, adjoint_sweeps, check_gradient_config, objective_weights
-from flapshell.sensitivity.linearization import AdjointConvergenceError, StepQuantities
-from flapshell.sensitivity.stress import stress_aggregate, stress_cotangents
+from flapshell.sensitivity.adjoint import LINEAR, SweepReport, adjoint_sweeps, check_gradient_config, linear_specs
+from flapshell.sensitivity.linearization import AdjointConvergenceError
+from flapshell.sensitivity.stress import stress_aggregate, stress_spec
 from flapshell.structure.newton import NewtonConvergenceError
 
 #: functions with gradients: the three linear last-cycle averages, efficiency, mass and the
@@ -130,11 +130,9 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
                "n_steps": cfg.time.n_steps}
     need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
-    specs = {k: ((lambda i, k=k: objective_weights(k, cfg, i)), None) for k in need}
+    specs = linear_specs(cfg, need)
     if "stress" in functions:
-        u_bar, t_bar = stress_cotangents(run, ks_weights, window)
-        zero = StepQuantities(force=np.zeros(3), power=0.0, SE=0.0, KE=0.0, PD=0.0)
-        specs["stress"] = ((lambda i: zero), u_bar.get)
+        specs["stress"], t_bar = stress_spec(run, ks_weights, window)
     grads: dict = {}
     report = SweepReport(0.0)
     if specs:

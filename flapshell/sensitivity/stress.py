@@ -112,9 +112,10 @@ def stress_aggregate(run: CoupledResult, rho: float = 50.0, scale: float = 1e8,
     return agg, w, steps
 
 
-def stress_cotangents(run: CoupledResult, weights: np.ndarray, steps) -> tuple[dict, np.ndarray]:
-    """dKS/du_i {step i: (n_nodes, 6)} over the window's ``steps`` and the explicit dKS/dthickness
-    (n_el,), from the aggregate's weights dKS/dsigma (n_window, n_el, 2) (:func:`stress_aggregate`).
+def stress_spec(run: CoupledResult, weights: np.ndarray, steps) -> tuple[tuple, np.ndarray]:
+    """The :func:`~flapshell.sensitivity.adjoint.adjoint_sweeps` spec of the aggregate (no
+    linear quantities; dKS/du_i of the window's ``steps``) and its explicit dKS/dthickness
+    (n_el,), from the weights dKS/dsigma (n_window, n_el, 2) of :func:`stress_aggregate`.
     """
     model = run.model
     m = model.material
@@ -126,7 +127,11 @@ def stress_cotangents(run: CoupledResult, weights: np.ndarray, steps) -> tuple[d
                                  jnp.asarray(weights[n]))
         u_bar[i] = np.asarray(du)
         t_bar += np.asarray(dt_)
-    return u_bar, t_bar
+    return ((lambda i: _NO_QUANTITIES), u_bar.get), t_bar
+
+
+#: the weights of the linear per-step quantities in the aggregate: none
+_NO_QUANTITIES = StepQuantities(force=np.zeros(3), power=0.0, SE=0.0, KE=0.0, PD=0.0)
 
 
 def stress_gradient(run: CoupledResult, rho: float = 50.0, scale: float = 1e8, window: str = "last-cycle",
@@ -135,7 +140,6 @@ def stress_gradient(run: CoupledResult, rho: float = 50.0, scale: float = 1e8, w
     whose per-step input is the cotangent dKS/du_i of the window's steps (module docstring).
     """
     agg, w, steps = stress_aggregate(run, rho, scale, window)
-    u_bar, t_bar = stress_cotangents(run, w, steps)
-    zero = StepQuantities(force=np.zeros(3), power=0.0, SE=0.0, KE=0.0, PD=0.0)
-    grads, report = adjoint_sweeps(run, {"KS": (lambda i: zero, u_bar.get)}, tol=tol)
+    spec, t_bar = stress_spec(run, w, steps)
+    grads, report = adjoint_sweeps(run, {"KS": spec}, tol=tol)
     return agg, grads["KS"] + t_bar, report

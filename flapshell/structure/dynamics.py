@@ -214,24 +214,26 @@ class DynamicResult:
 
 def _step_or_halves(model, state, dt, depth, max_depth, step_index, **kw):
     """One step of ``dt``; where Newton fails, two steps of dt / 2 (each retried the same way,
-    down to dt / 2**max_depth). Returns (state, Newton iterations, factorizations, assembly
-    and factor times, number of steps taken).
+    down to dt / 2**max_depth). Returns (state, (Newton iterations, factorizations, assembly
+    and factor times), number of steps taken, the StepReport of a single step or None).
     """
     try:
         st, rep = gen_alpha_step(model, state, dt, step_index=step_index, **kw)
-        return st, rep.iterations, rep.n_factorizations, rep.assembly_time, rep.factor_time, 1
+        return st, (rep.iterations, rep.n_factorizations, rep.assembly_time, rep.factor_time), 1, rep
     except NewtonConvergenceError as exc:
         if depth == max_depth:
+            if depth == 0:  # retries off: the step's own error
+                raise
             raise NewtonConvergenceError(
                 step_index, exc.iterations, exc.residual_history,
                 reason=(f"{exc.reason + '; ' if exc.reason else ''}not converged with the step cut to "
                         f"dt / {2**depth} = {dt:.3g} s (min_substep)")) from None
         log.info("step %s: Newton failed at dt = %.3g s; two steps of %.3g s", step_index, dt, 0.5 * dt)
-    out = [0, 0, 0.0, 0.0, 0]
+    counts, n_sub = (0, 0, 0.0, 0.0), 0
     for _ in range(2):
-        state, *rest = _step_or_halves(model, state, 0.5 * dt, depth + 1, max_depth, step_index, **kw)
-        out = [x + y for x, y in zip(out, rest, strict=True)]
-    return (state, *out)
+        state, c, n, _ = _step_or_halves(model, state, 0.5 * dt, depth + 1, max_depth, step_index, **kw)
+        counts, n_sub = tuple(x + y for x, y in zip(counts, c, strict=True)), n_sub + n
+    return state, counts, n_sub, None
 
 
 def simulate(model, n_steps: int, dt: float, *, spectral_radius: float = 0.8,
@@ -265,19 +267,9 @@ def simulate(model, n_steps: int, dt: float, *, spectral_radius: float = 0.8,
     kw = dict(params=params, frame=frame, external_force=external_force, external_jacobian=external_jacobian,
               newton=newton, predictor=predictor)
     for k in range(1, n_steps + 1):
-        try:
-            state, rep = gen_alpha_step(model, state, dt, step_index=k, **kw)
-            n_it, nf, ta, tf = rep.iterations, rep.n_factorizations, rep.assembly_time, rep.factor_time
-        except NewtonConvergenceError:
-            if max_depth == 0:
-                raise
-            t_next = state.t + dt
-            rep = None
-            n_it = nf = n_sub = 0
-            ta = tf = 0.0
-            for _ in range(2):
-                state, *out = _step_or_halves(model, state, 0.5 * dt, 1, max_depth, k, **kw)
-                n_it, nf, ta, tf, n_sub = (x + y for x, y in zip((n_it, nf, ta, tf, n_sub), out, strict=True))
+        t_next = state.t + dt
+        state, (n_it, nf, ta, tf), n_sub, rep = _step_or_halves(model, state, dt, 0, max_depth, k, **kw)
+        if n_sub > 1:
             substeps.append((k, n_sub))
             state = DynamicState(t_next, state.u, state.v, state.a)  # the step's time, without round-off
         ts.append(state.t)
