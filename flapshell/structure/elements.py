@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 #: Drilling penalty of the Allman element, relative to G t A: energy
 #: 0.5 * DRILL_PENALTY * G t A (mean(theta_z) - omega_c)^2, omega_c the continuum rotation
@@ -43,9 +44,11 @@ import jax.numpy as jnp
 DRILL_PENALTY = 1e-3
 
 # Mid-side quadrature points (area coordinates) and weights (fraction of the area): exact for
-# quadratic polynomials, i.e. for the LST and DKT strain energies.
-_QP = jnp.array([[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]])
-_QW = jnp.array([1.0, 1.0, 1.0]) / 3.0
+# quadratic polynomials, i.e. for the LST and DKT strain energies. NumPy float64 arrays: a JAX
+# array made at import time takes the float precision of that moment, and a program imported
+# before flapshell.runtime.setup() switches float64 on would carry 1/3 in float32.
+_QP = np.array([[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]])
+_QW = np.full(3, 1.0 / 3.0)
 _EDGES = ((0, 1), (1, 2), (2, 0))  # mid-side node k of the 6-node triangle is edge k
 
 

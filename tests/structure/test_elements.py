@@ -61,3 +61,26 @@ def test_von_mises_uniaxial():
     """Uniaxial stress: von Mises equals |sigma_xx|."""
     assert float(el.von_mises(jnp.array([3.0, 0.0, 0.0]))) == pytest.approx(3.0)
     assert float(el.von_mises(jnp.array([0.0, 0.0, 1.0]))) == pytest.approx(np.sqrt(3.0))
+
+
+def test_element_matrices_do_not_depend_on_when_the_module_was_imported():
+    """Imported before float64 is switched on (as a command line does), the element matrices
+    equal those of a process that switched it on first: no float32 constant is left in them
+    (a JAX array made at import time would carry 1/3 as 0.33333334).
+    """
+    import subprocess
+    import sys
+
+    code = """
+import numpy as np
+{first}
+from flapshell.runtime import setup
+setup()
+import flapshell.structure.elements as el
+xl = np.array([[0.0, 0.0], [0.3, 0.05], [0.1, 0.2]])
+km, kb, mt, mr = (np.asarray(m) for m in el.local_element_matrices(xl, 4e10, 0.3, 1400.0))
+print(repr(float(km.sum())), repr(float(kb.sum())), repr(float(np.abs(km).max())))
+"""
+    out = [subprocess.run([sys.executable, "-c", code.format(first=first)], capture_output=True, text=True,
+                          check=True).stdout for first in ("import flapshell.structure.elements", "")]
+    assert out[0] == out[1] and out[0].strip()
