@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test,crosscheck,lint]"
+	$(BIN)/python -m pip install --quiet -e ".[test,crosscheck,lint,dask,openmdao,animate]"
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -1,4 +1,4 @@
-"""Command line: ``flapshell simulate | gradient | optimize | reproduce | verify``.
+"""Command line: ``flapshell simulate | gradient | optimize | reproduce | sweep | verify``.
 
 Every command takes the same config object as the Python API; bad input (an unknown case,
 a config key that does not exist, a value out of range) is reported as one line naming the
@@ -16,7 +16,7 @@ import logging
 import sys
 
 from flapshell import __version__
-from flapshell.cli import gradient, optimize, simulate, verify
+from flapshell.cli import gradient, optimize, simulate, sweep, verify
 from flapshell.config import ConfigError
 from flapshell.io import DamagedFileError
 from flapshell.runtime import setup
@@ -31,6 +31,7 @@ def make_parser() -> argparse.ArgumentParser:
     simulate.add_parser(sub)
     gradient.add_parser(sub)
     optimize.add_parsers(sub)
+    sweep.add_parser(sub)
     verify.add_parser(sub)
     return p
 

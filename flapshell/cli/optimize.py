@@ -13,7 +13,15 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from flapshell.cli.options import build_config, checked, open_unit_float, positive_int, reporter
+from flapshell.cli.options import (
+    add_worker_options,
+    build_config,
+    checked,
+    open_unit_float,
+    positive_int,
+    reporter,
+    workers_of,
+)
 from flapshell.config import CASES, Config, ConfigError
 from flapshell.optimize.case import optimize_case
 from flapshell.optimize.driver import OptimizationFailed
@@ -82,7 +90,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     s, status = _run(lambda: reproduce(
         Path(args.out), quick=args.quick, max_iter=args.max_iter, evaluate=args.evaluate_fn,
         forward=args.forward_fn, cfg=Config.from_toml(args.config) if args.config else None,
-        resume=args.resume, progress=reporter(args), cases=tuple(args.case) if args.case else CASES))
+        resume=args.resume, progress=reporter(args), cases=tuple(args.case) if args.case else CASES,
+        workers=workers_of(args)))
     if status is not None:
         return status
     failed = [k for k, v in s["runs"].items() if "failed" in v]
@@ -166,5 +175,6 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="run only this case (repeatable; default all four)")
     r.add_argument("--resume", action="store_true", help="continue interrupted optimizations")
     r.add_argument("--config", metavar="FILE", help="TOML file of base parameters (--quick coarsens it)")
+    add_worker_options(r)
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_reproduce, evaluate_fn=evaluate, forward_fn=forward)

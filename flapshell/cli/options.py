@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from flapshell.config import Config, with_overrides
+from flapshell.config import Config, ConfigError, with_overrides
+from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers
 
 
 def checked(name: str, convert, kind: str, ok, requirement: str):
@@ -53,3 +54,30 @@ def build_config(args: argparse.Namespace) -> Config:
 def reporter(args: argparse.Namespace):
     """A progress callback that prints one line (None with --quiet)."""
     return None if args.quiet else (lambda line: print(line, flush=True))
+
+
+def scheduler_address(text: str) -> str:
+    """Argparse type of ``--scheduler``: "local" or a Dask scheduler address."""
+    if text == "local" or text.startswith(SCHEDULER_PROTOCOLS):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"--scheduler must be 'local' (a Dask LocalCluster of --workers workers) or a Dask scheduler "
+        f"address starting with one of {', '.join(SCHEDULER_PROTOCOLS)}, got {text!r}")
+
+
+def add_worker_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers N`` and ``--scheduler ADDRESS`` of a command that runs independent jobs."""
+    parser.add_argument("--workers", type=positive_int("--workers"), default=1, metavar="N",
+                        help="run the independent jobs on N local processes (default 1: one after the "
+                             "other in this process), or on N LocalCluster workers with --scheduler local")
+    parser.add_argument("--scheduler", type=scheduler_address, metavar="ADDRESS",
+                        help="run the jobs on Dask (pip install 'flapshell[dask]'): 'local' starts a "
+                             "LocalCluster of --workers workers, tcp://HOST:PORT uses a running scheduler")
+
+
+def workers_of(args: argparse.Namespace) -> Workers:
+    """The :class:`~flapshell.parallel.Workers` of ``--workers`` and ``--scheduler``."""
+    try:
+        return Workers(args.workers, args.scheduler)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc

@@ -34,10 +34,12 @@ from flapshell.mesh import clamped_nodes, wing_mesh
 from flapshell.optimize import figures
 from flapshell.optimize.baseline import run_baseline
 from flapshell.optimize.case import check_resume, optimize_case
+from flapshell.optimize.checkpoint import iteration_files
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.evaluator import default_evaluate
 from flapshell.optimize.paper_report import paper_checks, run_digest, tables_markdown
 from flapshell.optimize.problems import PROBLEMS, check_case
+from flapshell.parallel import Job, Workers, run_jobs
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +74,7 @@ def _run_dir(out: Path, case: int, problem: str) -> Path:
 def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = None,
               evaluate=None, *, forward=None, cfg: Config | None = None,
               cases=CASES, resume: bool = False,
-              progress: Callable[[str], None] | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, workers: Workers = Workers()) -> dict:
     """Run the eight optimizations of the paper's section 6 and write the comparison.
 
     Parameters
@@ -94,7 +96,13 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     resume : bool
         Continue interrupted optimizations (finished ones are not repeated).
     progress : callable, optional
-        Called with one line of text per stage.
+        Called with one line of text per stage (with ``workers`` other than this process:
+        one line per finished job).
+    workers : Workers, optional
+        Where the twelve jobs (four baselines, then eight optimizations) run
+        (:mod:`flapshell.parallel`): this process by default, local processes or a Dask
+        cluster. Every job is one results folder; a job whose worker is lost runs again and
+        resumes from its checkpoint. ``evaluate`` and ``forward`` must then be picklable.
 
     Returns
     -------
@@ -126,31 +134,40 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
         if progress is not None:
             progress(line)
 
+    # Two rounds of jobs, each one results folder: the baselines, then the optimizations of
+    # the cases whose baseline ran (each finds its case's baseline folder beside its own).
+    serial_progress = progress if workers.serial else None
+    say(f"reproduce: {len(cases)} baselines and {len(cases) * len(PROBLEMS)} optimizations on "
+        f"{workers.describe()}")
+    base_jobs = [Job(f"case{c}/baseline", baseline_job,
+                     (replace(run_cfg, case=c), out / f"case{c}" / "baseline", forward, serial_progress))
+                 for c in cases]
+    bases = run_jobs(base_jobs, workers)
     runs: dict[str, dict] = {}
-    k = 0
+    opt_jobs = []
     for c in cases:
-        cfg_c = replace(run_cfg, case=c)
-        try:
-            baseline = run_baseline(cfg_c, out / f"case{c}" / "baseline", forward=forward,
-                                    progress=progress)
-        except RuntimeError as exc:  # the solver failed on the uniform wing
+        failure = bases[f"case{c}/baseline"].get("failed")
+        if failure is not None:
             for p in PROBLEMS:
-                runs[f"case{c}/{p}"] = {"case": c, "problem": p,
-                                        "failed": f"baseline: {type(exc).__name__}: {exc}"}
-            say(f"case {c}: baseline failed: {exc}")
+                runs[f"case{c}/{p}"] = {"case": c, "problem": p, "failed": f"baseline: {failure}"}
+            say(f"case {c}: baseline failed: {failure}")
             continue
-        for p in PROBLEMS:
-            k += 1
-            say(f"[{k}/{len(cases) * len(PROBLEMS)}] case {c}, {p}")
-            try:
-                res = optimize_case(cfg_c, c, p, _run_dir(out, c, p), max_iter=n_iter,
-                                    resume=resume, evaluate=evaluate, progress=progress,
-                                    forward=forward, baseline=baseline)
-                runs[f"case{c}/{p}"] = res.summary
-            except (OptimizationFailed, RuntimeError) as exc:
-                runs[f"case{c}/{p}"] = {"case": c, "problem": p,
-                                        "failed": f"{type(exc).__name__}: {exc}"}
-                say(f"case {c}, {p} failed: {exc}")
+        opt_jobs += [Job(f"case{c}/{p}", optimize_job,
+                         (replace(run_cfg, case=c), c, p, _run_dir(out, c, p), n_iter, resume, evaluate,
+                          forward, serial_progress)) for p in PROBLEMS]
+    n_done = 0
+
+    def finished(key: str, record: dict) -> None:
+        nonlocal n_done
+        n_done += 1
+        what = f"failed: {record['failed']}" if "failed" in record else "done"
+        if record.get("resumed_from_iteration"):
+            what += f" (resumed after iteration {record['resumed_from_iteration']})"
+        say(f"[{n_done}/{len(opt_jobs)}] {key.replace('/', ', ')}: {what}")
+
+    runs.update(run_jobs(opt_jobs, workers, done=finished))
+    runs = {f"case{c}/{p}": runs[f"case{c}/{p}"] for c in cases for p in PROBLEMS}
+    for c in cases:
         _case_figures(out, c, run_cfg, runs)
     wall = time.perf_counter() - t_start
     checks = paper_checks(runs, cases)
@@ -161,6 +178,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
                     f"{run_cfg.time.n_cycles} cycles",
             "wall_time_s": wall,
             "resumed": resume,
+            "workers": workers.describe(),
             "evaluations_s_all_sessions": float(sum(
                 r.get("timing", {}).get("evaluations_s_all_sessions", 0.0)
                 for r in runs.values() if "failed" not in r)),
@@ -172,6 +190,39 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     say(f"reproduce: {sum('failed' not in s for s in runs.values())} of {len(runs)} "
         f"optimizations finished in {wall:.1f} s; tables in {out / 'tables.md'}")
     return summary
+
+
+def baseline_job(cfg: Config, out: Path, forward=None, progress=None) -> dict:
+    """The baseline run of ``cfg``'s case into ``out`` (reused when it is there): ``{}``, or
+    ``{"failed": message}`` when the solver failed on the uniform wing.
+    """
+    try:
+        run_baseline(cfg, out, forward=forward, progress=progress)
+    except RuntimeError as exc:
+        return {"failed": f"{type(exc).__name__}: {exc}"}
+    return {}
+
+
+def optimize_job(cfg: Config, case: int, problem: str, out: Path, max_iter: int, resume: bool,
+                 evaluate=None, forward=None, progress=None) -> dict:
+    """One optimization of :func:`reproduce` into ``out``: its summary, or a record of its failure.
+
+    A checkpoint whose iterations folder is not empty (finished iterations, or the temporary
+    file of one that was being written) is resumed: ``reproduce`` has refused such a folder
+    before any work unless ``resume`` was asked for, so here it is the work of an earlier
+    attempt of this same job (a lost worker's). ``resumed_from_iteration`` records how many
+    iterations it found.
+    """
+    iterations = out / "checkpoint" / "iterations"
+    started = iterations.is_dir() and any(iterations.iterdir())  # check_resume's test
+    done_before = len(iteration_files(out / "checkpoint"))
+    try:
+        res = optimize_case(cfg, case, problem, out, max_iter=max_iter, resume=resume or started,
+                            evaluate=evaluate, progress=progress, forward=forward)
+    except (OptimizationFailed, RuntimeError) as exc:
+        return {"case": case, "problem": problem, "failed": f"{type(exc).__name__}: {exc}",
+                "resumed_from_iteration": done_before}
+    return {**res.summary, "resumed_from_iteration": done_before}
 
 
 # ----------------------------------------------------------------------------------------
