@@ -23,7 +23,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow -n auto --dist loadgroup
 
 lint: $(STAMP)
-	$(BIN)/ruff check flapshell tests benchmarks cases
+	$(BIN)/ruff check flapshell tests benchmarks cases examples
 
 verify: $(STAMP)
 	$(BIN)/flapshell verify --out results/verify

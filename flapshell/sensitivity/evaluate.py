@@ -5,7 +5,9 @@ values of C_T, C_P, C_L (last-cycle averages, paper Eq. 27), eta = C_T / C_P and
 their gradients with respect to every element thickness, from one forward run
 (:func:`flapshell.coupling.simulate_coupled`) and one adjoint sweep per linear function
 (:func:`~flapshell.sensitivity.adjoint.adjoint_gradients`); eta by the quotient rule, the mass
-in closed form.
+in closed form. It is :func:`forward_run` (the run and every value) followed by
+:func:`design_gradients` (the sweeps over that run), the two halves for callers that ask for
+the gradients of a design after its values, such as :mod:`flapshell.openmdao`.
 """
 
 from __future__ import annotations
@@ -75,10 +77,116 @@ class Evaluation:
     warm_start: object = None
 
 
+@dataclass
+class ForwardRun:
+    """One design's forward run with what its gradients need (:func:`forward_run`).
+
+    cfg : the configuration of the run (the case applied). thickness : (n_el,) m, the design.
+    run : the forward :class:`~flapshell.coupling.CoupledResult`. values : {"CT", "CP", "CL",
+    "eta", "mass", "stress"} -> float, as :attr:`Evaluation.values`. summary : as
+    :attr:`Evaluation.summary`. g_mass : (n_el,) kg/m, the mass gradient (closed form).
+    ks_weights, window : the stress aggregate's softmax weights and its steps, the input of
+    the stress sweep. forward_time : s.
+    """
+
+    cfg: Config
+    thickness: np.ndarray
+    run: object
+    values: dict
+    summary: dict
+    g_mass: np.ndarray
+    ks_weights: np.ndarray
+    window: object
+    forward_time: float
+
+
+def check_functions(functions) -> tuple[str, ...]:
+    """``functions`` as a tuple, or a :class:`ConfigError` naming the allowed ``FUNCTIONS``."""
+    functions = tuple(functions)
+    bad = [f for f in functions if f not in FUNCTIONS]
+    if bad:
+        raise ConfigError(f"functions {bad} are not among {FUNCTIONS}")
+    return functions
+
+
+def forward_run(cfg: Config, thickness=None, *, case: int | None = None, warm_start=None,
+                stress_scale: float | None = None) -> ForwardRun:
+    """The forward run of ``thickness`` and every function value, without gradients.
+
+    The first half of :func:`evaluate`, for callers that ask for the gradients later, or not
+    at all (:func:`design_gradients` takes the result). Parameters as :func:`evaluate`'s.
+
+    Raises
+    ------
+    ConfigError for unsupported settings or bad thickness (before any work);
+    NewtonConvergenceError / CouplingConvergenceError when the forward run fails.
+    """
+    setup()
+    if case is not None:
+        cfg = with_overrides(cfg, case=case)
+    check_gradient_config(cfg)
+    mesh = wing_mesh(cfg.wing)
+    thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
+                 else np.asarray(thickness, float))
+    if (thickness.shape != (mesh.n_elements,) or not np.all(np.isfinite(thickness))
+            or np.any(thickness <= 0)):
+        raise ConfigError(f"thickness must be {mesh.n_elements} positive finite values (m), "
+                          f"got shape {thickness.shape}")
+    t0 = time.perf_counter()
+    run = simulate_coupled(cfg, thickness=thickness, warm_start=warm_start)
+    t_fwd = time.perf_counter() - t0
+    hist = coupled_histories(run)
+    summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
+    mass, g_mass = mass_and_gradient(cfg, thickness)
+    ks_settings = STRESS_AGGREGATE if stress_scale is None else {**STRESS_AGGREGATE, "scale": float(stress_scale)}
+    agg, ks_weights, window = stress_aggregate(run, **ks_settings)
+    values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
+              "mass": mass, "stress": agg.value}
+    summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
+               "n_steps": cfg.time.n_steps}
+    return ForwardRun(cfg, thickness, run, values, summary, g_mass, ks_weights, window, t_fwd)
+
+
+def design_gradients(fwd: ForwardRun, functions=("CT", "CP", "eta", "mass"), *, progress=None,
+                     tol: float = 1e-10) -> tuple[dict, SweepReport]:
+    """Gradients of ``functions`` at the design of ``fwd``: ({name: (n_el,)}, the sweep's report).
+
+    The second half of :func:`evaluate`: one adjoint sweep over the stored run for the linear
+    functions and the stress together (none when only "mass" is asked for), eta by the
+    quotient rule, the mass in closed form. Parameters as :func:`evaluate`'s.
+
+    Raises
+    ------
+    ConfigError for a name not in ``FUNCTIONS``;
+    AdjointConvergenceError when a step's linear solve stays above ``tol``.
+    """
+    functions = check_functions(functions)
+    cfg, run, values = fwd.cfg, fwd.run, fwd.values
+    need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
+    specs = linear_specs(cfg, need)
+    if "stress" in functions:
+        specs["stress"], t_bar = stress_spec(run, fwd.ks_weights, fwd.window)
+    grads: dict = {}
+    report = SweepReport(0.0)
+    if specs:
+        cb = (lambda i: progress("adjoint", i)) if progress is not None else None
+        grads, report = adjoint_sweeps(run, specs, tol=tol, progress=cb)
+    if "stress" in functions:
+        grads["stress"] = grads["stress"] + t_bar
+    if "eta" in functions:
+        ct, cp = values["CT"], values["CP"]
+        grads["eta"] = (grads["CT"] * cp - ct * grads["CP"]) / cp**2
+    if "mass" in functions:
+        grads["mass"] = fwd.g_mass
+    return {k: grads[k] for k in functions}, report
+
+
 def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=("CT", "CP", "eta", "mass"),
              progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None,
              stress_scale: float | None = None) -> Evaluation:
     """Forward run of ``thickness`` and the adjoint gradients of ``functions``.
+
+    :func:`forward_run` followed by :func:`design_gradients`.
 
     Parameters
     ----------
@@ -103,48 +211,8 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     NewtonConvergenceError / CouplingConvergenceError when the forward run fails.
     """
     setup()
-    functions = tuple(functions)
-    bad = [f for f in functions if f not in FUNCTIONS]
-    if bad:
-        raise ConfigError(f"functions {bad} are not among {FUNCTIONS}")
-    if case is not None:
-        cfg = with_overrides(cfg, case=case)
-    check_gradient_config(cfg)
-    mesh = wing_mesh(cfg.wing)
-    thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
-                 else np.asarray(thickness, float))
-    if (thickness.shape != (mesh.n_elements,) or not np.all(np.isfinite(thickness))
-            or np.any(thickness <= 0)):
-        raise ConfigError(f"thickness must be {mesh.n_elements} positive finite values (m), "
-                          f"got shape {thickness.shape}")
-    t0 = time.perf_counter()
-    run = simulate_coupled(cfg, thickness=thickness, warm_start=warm_start)
-    t_fwd = time.perf_counter() - t0
-    hist = coupled_histories(run)
-    summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
-    mass, g_mass = mass_and_gradient(cfg, thickness)
-    ks_settings = STRESS_AGGREGATE if stress_scale is None else {**STRESS_AGGREGATE, "scale": float(stress_scale)}
-    agg, ks_weights, window = stress_aggregate(run, **ks_settings)
-    values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
-              "mass": mass, "stress": agg.value}
-    summary = {**summary, **von_mises_summary(run, cfg)[1], "mass_kg": mass, "case": cfg.case,
-               "n_steps": cfg.time.n_steps}
-    need = [f for f in LINEAR if f in functions or (f in ("CT", "CP") and "eta" in functions)]
-    specs = linear_specs(cfg, need)
-    if "stress" in functions:
-        specs["stress"], t_bar = stress_spec(run, ks_weights, window)
-    grads: dict = {}
-    report = SweepReport(0.0)
-    if specs:
-        cb = (lambda i: progress("adjoint", i)) if progress is not None else None
-        grads, report = adjoint_sweeps(run, specs, tol=tol, progress=cb)
-    if "stress" in functions:
-        grads["stress"] = grads["stress"] + t_bar
-    if "eta" in functions:
-        ct, cp = values["CT"], values["CP"]
-        grads["eta"] = (grads["CT"] * cp - ct * grads["CP"]) / cp**2
-    if "mass" in functions:
-        grads["mass"] = g_mass
-    grads = {k: grads[k] for k in functions}
-    return Evaluation(values, grads, summary, t_fwd, report.wall_time, report, run if keep_run else None,
-                      run.warm_start())
+    functions = check_functions(functions)
+    fwd = forward_run(cfg, thickness, case=case, warm_start=warm_start, stress_scale=stress_scale)
+    grads, report = design_gradients(fwd, functions, progress=progress, tol=tol)
+    return Evaluation(fwd.values, grads, fwd.summary, fwd.forward_time, report.wall_time, report,
+                      fwd.run if keep_run else None, fwd.run.warm_start())
