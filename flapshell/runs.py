@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from flapshell import __version__
+from flapshell import __version__, animation
 from flapshell.aero.lattice import ring_corners
 from flapshell.aero.march import (
     AeroHistory,
@@ -51,6 +51,7 @@ from flapshell.runtime import setup
 from flapshell.sensitivity import FUNCTIONS, evaluate
 from flapshell.sensitivity.adjoint import check_gradient_config
 from flapshell.structure.flapping import simulate_in_vacuo
+from flapshell.structure.outputs import von_mises_history
 
 log = logging.getLogger(__name__)
 
@@ -70,13 +71,17 @@ def _progress(n_steps: int, enabled: bool, desc: str):
     return tqdm(range(1, n_steps + 1), desc=desc, unit="step", leave=False)
 
 
-def run_rigid(cfg: Config, out: str | Path | None = None, progress: bool = False) -> RunResult:
+def run_rigid(cfg: Config, out: str | Path | None = None, progress: bool = False, animate: bool = False,
+              animate_color: str = "pressure") -> RunResult:
     """Simulate the paper's rigid flapping wing (aerodynamics only) for ``cfg``.
 
     Returns the summary (last-cycle averages of the coefficients, paper Eq. 27), the history
     and the raw per-step results; if ``out`` is given, writes summary.json, history.csv,
-    fields.npz and the figures there (atomically).
+    fields.npz and the figures there (atomically). ``animate``: also ``animation.mp4`` (or
+    ``animation.gif``) of the last cycle (:mod:`flapshell.animation`), the wing coloured by
+    the pressure jump (``animate_color`` "pressure"; a rigid wing has no stress).
     """
+    _check_animate(animate_color, rigid=True)
     setup()
     n_steps = cfg.time.n_steps
     if n_steps < cfg.time.steps_per_cycle:
@@ -113,15 +118,26 @@ def run_rigid(cfg: Config, out: str | Path | None = None, progress: bool = False
     }
     log.info("rigid run: CT_ave=%.4f CP_ave=%.4f in %.2f s", summary["CT_ave"], summary["CP_ave"], wall)
     if out is not None:
-        write_rigid_results(out, cfg, summary, history, hist)
+        write_rigid_results(out, cfg, summary, history, hist, animate=animate)
     return RunResult(summary=summary, history=history, aero=hist)
 
 
-def write_rigid_results(out: str | Path, cfg: Config, summary: dict, history: dict, hist: AeroHistory) -> None:
-    """Write the results folder of a rigid run (summary, history, fields, Fig. 3/4-style plots)."""
+def write_rigid_results(out: str | Path, cfg: Config, summary: dict, history: dict, hist: AeroHistory,
+                        animate: bool = False) -> None:
+    """Write the results folder of a rigid run (summary, history, fields, Fig. 3/4-style plots;
+    ``animate``: the last cycle's animation, recorded in the summary as ``animation``).
+    """
     t_over_T = history["t_over_T"]
     marks = downstroke_instants(t_over_T)
     with results_folder(out) as tmp:
+        if animate:
+            n = cfg.time.steps_per_cycle
+            frames = [{"t": hist.t[k], "points": hist.wing_nodes[k].reshape(-1, 3),
+                       "values": np.repeat(hist.delta_p[k].ravel(), 2),  # quad q -> triangles 2q, 2q+1
+                       "wake": (hist.wakes[k].grid(_te_corners(hist.wing_nodes[k], cfg))
+                                if hist.wakes[k].n_rows else None),
+                       "wake_gamma": hist.wakes[k].strengths} for k in range(len(hist.t) - n, len(hist.t))]
+            summary["animation"] = _write_animation(tmp, cfg, frames, history, "pressure", "Rigid wing")
         write_summary(tmp, summary)
         write_history(tmp, history)
         write_fields(tmp, t=hist.t, gamma=hist.gamma, delta_p=hist.delta_p, wing_nodes=hist.wing_nodes,
@@ -169,14 +185,18 @@ def run_in_vacuo(cfg: Config, out: str | Path | None = None, progress: bool = Fa
 
 
 def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = False, thickness=None,
-                 vtk: bool = False) -> RunResult:
+                 vtk: bool = False, animate: bool = False, animate_color: str = "pressure") -> RunResult:
     """The paper's aeroelastic flapping wing (shell + vortex lattice, implicit coupling).
 
     Summary: CT_ave, CP_ave (input power), CL_ave, eta, CP_aero_ave, mass_kg (both wings, as
     the paper's tables), max_von_mises_Pa, tip_w_max_m, sub-iteration and Newton counts,
     timings. History per step: coefficients, power parts, wingtip deformation. ``vtk``: also
     a VTK time series of the deformed wing (thickness, pressure) and the wake (circulation).
+    ``animate``: also ``animation.mp4`` (``animation.gif`` without imageio-ffmpeg) of the last
+    cycle, the wing coloured by ``animate_color``, "pressure" (the pressure jump) or
+    "von-mises" (the surface von Mises stress) (:mod:`flapshell.animation`, docs/animation.md).
     """
+    _check_animate(animate_color, rigid=False)
     setup()
     mesh = wing_mesh(cfg.wing)
     thickness = (np.full(mesh.n_elements, cfg.material.thickness) if thickness is None
@@ -219,6 +239,20 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
         marks = downstroke_instants(tt)
         q = 0.5 * cfg.flow.density * cfg.flow.velocity**3 * cfg.wing.chord * cfg.wing.length
         with results_folder(out) as tmp:
+            if animate:
+                last_steps = res.steps[-n:]
+                if animate_color == "von-mises":  # the stresses of von_mises_summary, per step
+                    colours = von_mises_history(res.model, u_hist[-n:])
+                else:
+                    colours = [np.repeat(s.delta_p.ravel(), 2) for s in last_steps]  # quad q -> triangles 2q, 2q+1
+                frames = []
+                for s, c in zip(last_steps, colours, strict=True):
+                    P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
+                    frames.append({"t": s.t, "points": P.reshape(-1, 3), "values": c,
+                                   "wake": s.wake.grid(_te_corners(P, cfg)) if s.wake.n_rows else None,
+                                   "wake_gamma": s.wake.strengths})
+                summary["animation"] = _write_animation(tmp, cfg, frames, hist, animate_color,
+                                                        f"Flexible wing, case {res.case}")
             write_summary(tmp, summary)
             write_history(tmp, hist)
             write_fields(tmp, t=res.t, u=u_hist, gamma=np.array([s.gamma for s in res.steps]),
@@ -254,6 +288,34 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
                                    "wake_gamma": s.wake.strengths})
                 write_vtk_series(tmp, frames)
     return RunResult(summary=summary, history=hist, aero=None)
+
+
+def _check_animate(color: str, rigid: bool) -> None:
+    """A ConfigError (a ValueError) naming ``animate_color`` unless it is one of
+    :data:`flapshell.animation.COLORS` (and "pressure" for a rigid run): before any work.
+    """
+    animation.check_color(color, "animate_color")
+    if rigid and color != "pressure":
+        raise ConfigError(f"animate_color = {color!r} needs a flexible run: a rigid wing has no stress; "
+                          "use 'pressure'")
+
+
+def _write_animation(tmp: Path, cfg: Config, frames: list[dict], hist: dict, color: str, what: str) -> dict:
+    """Write ``animation.mp4`` (or ``.gif``) of the last cycle's ``frames`` into ``tmp``; its
+    record for the summary.
+    """
+    n = len(frames)
+    traces = {k: np.asarray(hist[k])[-n:] for k in ("t_over_T", "CT", "CL")}
+    label = {"pressure": "pressure jump", "von-mises": "von Mises stress"}[color]
+    info = animation.animate_cycle(tmp, wing_mesh(cfg.wing).triangles, frames, traces, color=color,
+                                   title=f"{what}, last cycle: {label}", max_wake_rows=max(n // 2, 1))
+    log.info("animation: %s, %d frames of %d x %d in %.2f s", info.file, info.frames, *info.size,
+             info.write_time_s)
+    scale = max(float(np.max(np.abs(f["values"]))) for f in frames)  # the colour scale's |max|
+    return {**info.record(), "color": color, "color_scale_max_Pa": scale,
+            "shows": f"the last cycle, one frame per time step; wing and mirror wing at true scale, coloured "
+                     f"by the {label}; the newest {max(n // 2, 1)} wake rows, coloured by circulation; "
+                     "C_T and C_L of the cycle"}
 
 
 def _te_corners(P: np.ndarray, cfg: Config) -> np.ndarray:

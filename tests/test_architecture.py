@@ -2,8 +2,8 @@
 
 The layers, bottom to top (docs/structure.md, "Layers"; ../DESIGN.md section 1):
 
-    config, mesh, kinematics, runtime, traced, io  ->  aero, structure  ->  coupling  ->  sensitivity
-    ->  plots, runs  ->  optimize  ->  verification  ->  cli
+    config, mesh, kinematics, runtime, traced, io, parallel  ->  aero, structure  ->  coupling
+    ->  sensitivity  ->  plots, animation, runs  ->  optimize, sweep, openmdao  ->  verification  ->  cli
 
 A module may import modules of its own layer or of a lower one, ``aero`` and ``structure``
 not each other, and no module imports another module's underscore names. Function-level
@@ -23,18 +23,25 @@ PACKAGE = Path(__file__).resolve().parents[1] / "flapshell"
 #: top-level module or subpackage -> layer (higher imports lower)
 LAYERS = {
     "__init__": 0, "config": 0, "mesh": 0, "kinematics": 0, "runtime": 0, "traced": 0, "io": 0,
+    "parallel": 0,
     "aero": 1, "structure": 1,
     "coupling": 2,
     "sensitivity": 3,
-    "plots": 4, "runs": 4,
-    "optimize": 5,
+    "plots": 4, "animation": 4, "runs": 4,
+    "optimize": 5, "sweep": 5, "openmdao": 5,
     "verification": 6,
     "cli": 7,
 }
 #: pairs of the same layer that must not import each other
-INDEPENDENT = {("aero", "structure"), ("structure", "aero"), ("plots", "runs")}
+INDEPENDENT = {("aero", "structure"), ("structure", "aero"), ("plots", "runs"), ("animation", "runs"),
+               ("optimize", "sweep"), ("optimize", "openmdao"), ("sweep", "openmdao"), ("openmdao", "sweep")}
 #: function-level imports of other packages that are allowed: (module, imported) -> reason
-LOCAL_IMPORTS: dict[tuple[str, str], str] = {}
+LOCAL_IMPORTS: dict[tuple[str, str], str] = {
+    ("flapshell.parallel", "distributed"): "optional extra flapshell[dask]: imported only when a scheduler is named",
+    ("flapshell.animation", "imageio.v2"): "optional extra flapshell[animate]: imported only when an MP4 is written",
+    ("flapshell.animation", "imageio_ffmpeg"): "optional extra flapshell[animate]: imported to find its ffmpeg "
+                                               "executable (an MP4, else the GIF fallback)",
+}
 
 
 def _modules() -> dict[str, Path]:

@@ -16,7 +16,8 @@ Run folder
     ``flapshell simulate`` results folders (:func:`flapshell.runs.run_flexible`) of the
     uniform design and of the independent verification run of the saved optimum.
 ``history.csv``, ``convergence.csv``, ``convergence.png``, ``thickness.csv``,
-``thickness_map.png``, ``summary.json``
+``thickness_map.png``, ``thickness_history.mp4`` (the map over the iterations; ``.gif``
+without imageio-ffmpeg), ``summary.json``
     The products, each written to a temporary file and moved into place; ``summary.json`` is
     removed when a run starts and written last, so its presence means a finished run whose
     other products belong to it.
@@ -56,7 +57,7 @@ from flapshell.optimize.baseline import (
     run_baseline,
     stored_summary,
 )
-from flapshell.optimize.checkpoint import design_key, iteration_files, last_intact_iteration
+from flapshell.optimize.checkpoint import design_key, iteration_files, last_intact_iteration, load_iteration
 from flapshell.optimize.driver import MMAResult, run_mma
 from flapshell.optimize.evaluator import (
     MMAEvaluate,
@@ -305,6 +306,39 @@ def _write_figures(plan: CasePlan, conv: dict, baseline: Baseline, thickness: np
     replace_file(out_dir / ".thickness_map.png", out_dir / "thickness_map.png")
 
 
+def _write_thickness_history(plan: CasePlan, result: MMAResult) -> None:
+    """``thickness_history.mp4`` (``.gif`` without imageio-ffmpeg): the thickness map at every
+    iteration in the checkpoint (iteration 0 the uniform start, the last the optimum; a
+    damaged or pruned iteration file is left out), written to a temporary name and moved
+    into place.
+    """
+    designs = []
+    for k, _ in iteration_files(plan.ckpt):
+        if k >= result.iterations:
+            continue
+        try:
+            designs.append((k, np.asarray(load_iteration(plan.ckpt, k)["x"], float) * 1e-3))
+        except DamagedFileError as exc:
+            logger.warning("%s %s; left out of thickness_history", exc.path, exc.problem)
+    if not designs:
+        return
+    out_dir, case, p = plan.out_dir, plan.cfg.case, plan.problem
+    tmp = out_dir / ".thickness_history.mp4"
+    try:
+        info = figures.animate_thickness_history(plan.mesh, designs, tmp, bounds_mm=plan.bounds,
+                                                 clamped=clamped_nodes(plan.mesh, case),
+                                                 title=f"Case {case}, {p.label}: thickness over the iterations")
+    except BaseException:
+        for suffix in (".mp4", ".gif"):
+            tmp.with_suffix(suffix).unlink(missing_ok=True)
+        raise
+    final = out_dir / info.file.lstrip(".")
+    replace_file(out_dir / info.file, final)
+    final.with_suffix(".gif" if info.format == "mp4" else ".mp4").unlink(missing_ok=True)  # an older run's
+    logger.info("%s: %d frames of %d x %d in %.2f s%s", final, info.frames, *info.size, info.write_time_s,
+                f" ({info.note})" if info.note else "")
+
+
 def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Path,
                   max_iter: int = 50, resume: bool = False, evaluate=None,
                   progress: Callable[[str], None] | None = None, *,
@@ -426,6 +460,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     summary["gradient_solver_tolerances"] = plan.schedule
     summary["settings_changes"] = changes
     _write_figures(plan, conv, baseline, thickness, changes)
+    _write_thickness_history(plan, result)
     if plan.old_timing is not None and reused and fun.n_calls == 0:
         # A resume of a finished run that evaluated and verified nothing: the times stay
         # those of the call that did the work, so that the summary does not change.

@@ -2,6 +2,7 @@
 
 * :func:`plot_convergence`: objective and constraints against the MMA iteration (Fig. 8);
 * :func:`plot_thickness_maps`: element-wise thickness (mm) on the planform (Figs. 9, 12, 13, 15);
+  :func:`animate_thickness_history`: the same map over the MMA iterations, an MP4 (or GIF);
 * :func:`plot_phase`: ``C_T`` and ``C_P`` against the flapping angle over the last cycle,
   baseline against thrust- and power-optimal designs (Fig. 10);
 * :func:`plot_tip_comparison`: trailing-edge wingtip out-of-plane displacement ``w / c`` and
@@ -21,11 +22,12 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from flapshell import animation
 from flapshell.io import read_results
 from flapshell.plots import save_figure
 
-__all__ = ["load_run", "last_cycle", "plot_convergence", "plot_thickness_maps", "plot_phase",
-           "plot_tip_comparison"]
+__all__ = ["load_run", "last_cycle", "plot_convergence", "plot_thickness_maps", "draw_thickness_map",
+           "animate_thickness_history", "plot_phase", "plot_tip_comparison"]
 
 _STYLES = {"baseline": dict(color="0.2", ls="-"), "max-thrust": dict(color="tab:red", ls="--"),
            "min-power": dict(color="tab:blue", ls="-.")}
@@ -122,26 +124,79 @@ def plot_thickness_maps(mesh, designs: Mapping[str, np.ndarray], path: str | Pat
     n = len(designs)
     fig = Figure(figsize=(5.2 * n + 0.8, 3.4))
     axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
-    x, y = mesh.nodes[:, 0], mesh.nodes[:, 1]
     all_mm = np.concatenate([np.asarray(t, float) * 1e3 for t in designs.values()])
     vmin, vmax = bounds_mm if bounds_mm is not None else (float(all_mm.min()), float(all_mm.max()))
     pc = None
     for ax, (label, t) in zip(axes, designs.items(), strict=True):
+        pc, _ = draw_thickness_map(ax, mesh, t, vmin, vmax, clamped)
         t_mm = np.asarray(t, dtype=float) * 1e3
-        pc = ax.tripcolor(y * 1e3, x * 1e3, mesh.triangles, facecolors=t_mm, vmin=vmin, vmax=vmax,
-                          cmap="viridis", edgecolors="0.3", linewidth=0.15)
-        if clamped is not None and len(clamped):
-            ax.plot(y[clamped] * 1e3, x[clamped] * 1e3, "rs", ms=3, label="clamped nodes")
-            ax.legend(loc="lower right", fontsize=7)
-        ax.set_aspect("equal")
-        ax.invert_yaxis()  # leading edge at the top
-        ax.set_xlabel("span y (mm)")
-        ax.set_ylabel("chord x (mm)")
         ax.set_title(f"{label}: {t_mm.min():.3g}-{t_mm.max():.3g} mm", fontsize=9)
     fig.colorbar(pc, ax=list(axes), label="thickness (mm)", shrink=0.9)
     if title:
         fig.suptitle(title)
     _save(fig, path)
+
+
+def draw_thickness_map(ax, mesh, thickness_m: np.ndarray, vmin: float, vmax: float, clamped=None,
+                       legend: bool = True, fontsize: float | None = None):
+    """Draw one thickness map (mm) on ``ax``, as :func:`plot_thickness_maps` does: span (y) to
+    the right, chord (x) downwards, ``clamped`` nodes marked (``legend``: with a legend).
+    Returns the map (its ``set_array`` takes another design in mm) and the line of the clamped
+    nodes (None without them).
+    """
+    x, y = mesh.nodes[:, 0], mesh.nodes[:, 1]
+    t_mm = np.asarray(thickness_m, dtype=float) * 1e3
+    pc = ax.tripcolor(y * 1e3, x * 1e3, mesh.triangles, facecolors=t_mm, vmin=vmin, vmax=vmax,
+                      cmap="viridis", edgecolors="0.3", linewidth=0.15)
+    marks = None
+    if clamped is not None and len(clamped):
+        (marks,) = ax.plot(y[clamped] * 1e3, x[clamped] * 1e3, "rs", ms=3, label="clamped nodes")
+        if legend:
+            ax.legend(loc="lower right", fontsize=7)
+    ax.set_aspect("equal")
+    ax.invert_yaxis()  # leading edge at the top
+    ax.set_xlabel("span y (mm)", fontsize=fontsize)
+    ax.set_ylabel("chord x (mm)", fontsize=fontsize)
+    return pc, marks
+
+
+#: the frame of a thickness history: 4.0 x 2.4 in at 80 dpi = 320 x 192 pixels
+HISTORY_FIGSIZE, HISTORY_DPI = (4.0, 2.4), 80
+
+
+def animate_thickness_history(mesh, designs: Sequence[tuple[int, np.ndarray]], path: str | Path,
+                              bounds_mm: tuple[float, float], clamped=None, title: str = "",
+                              fps: float = animation.HISTORY_FPS) -> animation.AnimationInfo:
+    """The thickness map over the MMA iterations: one frame per ``(iteration, thickness in
+    m)`` of ``designs``, drawn by :func:`draw_thickness_map` on one colour scale
+    (``bounds_mm``), small frames (320 x 192), written by
+    :func:`flapshell.animation.write_animation` to ``path`` (suffix ``.mp4``, or ``.gif``
+    without imageio-ffmpeg).
+    """
+    if not designs:
+        raise ValueError("animate_thickness_history: no designs")
+    fig = Figure(figsize=HISTORY_FIGSIZE, dpi=HISTORY_DPI)
+    ax = fig.add_axes((0.14, 0.2, 0.66, 0.62))
+    cax = fig.add_axes((0.84, 0.2, 0.03, 0.62))
+    pc, marks = draw_thickness_map(ax, mesh, designs[0][1], *bounds_mm, clamped, legend=False, fontsize=7)
+    ax.tick_params(labelsize=6)
+    cb = fig.colorbar(pc, cax=cax)
+    cb.set_label("thickness (mm)", fontsize=7)
+    cb.ax.tick_params(labelsize=6)
+    if title:
+        fig.suptitle(title, fontsize=8, y=0.98)
+    label = ax.set_title("", fontsize=7)
+    blit = animation.Blit(fig, [pc] + ([marks] if marks is not None else []) + [label])
+    last = designs[-1][0]
+
+    def frames():
+        for it, t in designs:
+            t_mm = np.asarray(t, dtype=float) * 1e3
+            pc.set_array(t_mm)
+            label.set_text(f"iteration {it} of {last}: {t_mm.min():.3g}-{t_mm.max():.3g} mm")
+            yield blit.frame()
+
+    return animation.write_animation(frames(), path, fps)
 
 
 def _arrow(ax, x: np.ndarray, y: np.ndarray, color) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from fake_physics import WarmFakePhysics
 
+from flapshell.animation import AnimationInfo
 from flapshell.cli.optimize import add_parsers
 
 #: the coarse run of every fault test: case 1, max-thrust, 7 iterations (4 before a resume)
@@ -24,7 +25,8 @@ def placeholder_figures(setattr=setattr) -> None:
     """Let the optimize and reproduce commands draw their figures as a few bytes each, written
     where the figure goes (``setattr``: ``monkeypatch.setattr`` in a test). Drawing them is
     90 % of a resume on the fake physics; what the fault tests check is which files survive,
-    and the figures themselves are tested in test_commands and test_reproduce.
+    and the figures themselves are tested in test_commands and test_reproduce (the thickness
+    animation in tests/test_animation.py).
     """
     from flapshell.optimize import figures
 
@@ -32,8 +34,13 @@ def placeholder_figures(setattr=setattr) -> None:
         (path,) = [a for a in args if isinstance(a, (str, Path)) and str(a).endswith(".png")]
         Path(path).write_bytes(b"placeholder figure\n")
 
+    def placeholder_animation(mesh, designs, path, *args, **kwargs):
+        Path(path).write_bytes(b"placeholder animation\n")
+        return AnimationInfo(Path(path).name, "mp4", len(designs), (320, 192), 4.0, 0.0)
+
     for name in ("plot_convergence", "plot_thickness_maps", "plot_phase", "plot_tip_comparison"):
         setattr(figures, name, placeholder)
+    setattr(figures, "animate_thickness_history", placeholder_animation)
 
 
 def optimize_argv(out: Path, config: Path, max_iter: int = MAX_ITER, resume: bool = False) -> list[str]:
