@@ -708,7 +708,27 @@ def segment_velocity_gradients(points, a, b, gamma, core: float,
 
 
 def _n_chunks(n_points: int) -> int:
+    """Blocks of points of a kernel whose outputs are per point: one per thread (the result
+    does not depend on how the points are blocked).
+    """
     return max(1, min(n_points, nb.get_num_threads()))
+
+
+#: Points per block of the VJP kernels, at least (:func:`_reduction_chunks`).
+REDUCTION_BLOCK = 64
+#: Blocks of the VJP kernels, at most.
+REDUCTION_MAX_BLOCKS = 16
+
+
+def _reduction_chunks(n_points: int) -> int:
+    """Blocks of points of a VJP kernel, whose segment cotangents are summed over the blocks:
+    a number fixed by the problem size alone (n_points // REDUCTION_BLOCK, 1 to
+    REDUCTION_MAX_BLOCKS), not by the thread count, so that the sums, and the gradients, are
+    the same bits in every process: one pinned to one core (a worker of flapshell.parallel),
+    one on a 2-core laptop, one on a 64-core node. The paper mesh's 128 collocation points are
+    2 blocks.
+    """
+    return max(1, min(REDUCTION_MAX_BLOCKS, n_points // REDUCTION_BLOCK))
 
 
 def _as_shape(x, shape: tuple[int, ...], name: str, dtype=np.float64) -> np.ndarray:
@@ -821,7 +841,7 @@ def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, 
     points_bar = np.zeros((n_p, 3))
     if not (n_s and n_p):
         return points_bar, np.zeros((n_s, 3)), np.zeros((n_s, 3)), np.zeros(n_s)
-    n_chunks = _n_chunks(n_p)
+    n_chunks = _reduction_chunks(n_p)
     seg_bar = np.zeros((n_chunks, n_s, 7))
     _velocities_vjp_sets_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), v_bar, member, n_chunks,
                                 points_bar, seg_bar)
@@ -861,7 +881,7 @@ def segment_normal_influence_vjp(points, normals, a, b, core: float, mirror: boo
     normals_bar = np.zeros((n_p, 3))
     if not (n_s and n_p):
         return points_bar, normals_bar, np.zeros((n_s, 3)), np.zeros((n_s, 3))
-    n_chunks = _n_chunks(n_p)
+    n_chunks = _reduction_chunks(n_p)
     seg_bar = np.zeros((n_chunks, n_s, 6))
     A_bar_t = np.ascontiguousarray(A_bar.T)  # (n_seg, n_points): contiguous over points in the kernel
     _normal_influence_vjp_kernel(points, normals, a, b, float(core) ** 2, bool(mirror), A_bar_t, n_chunks,

@@ -16,6 +16,7 @@ from flapshell.aero.biot_savart import (
     segment_velocities_jax,
     segment_velocities_jvp,
     segment_velocities_vjp,
+    segment_velocities_vjp_sets,
     segment_velocity_gradients,
 )
 
@@ -226,3 +227,27 @@ def test_sets_vjp_equals_sum_of_set_vjps():
             want[3][sel] += gb
         for x, y in zip(got, want, strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * np.max(np.abs(y)))
+
+
+@pytest.mark.skipif(nb.config.NUMBA_NUM_THREADS < 2, reason="needs Numba threads to vary")
+@pytest.mark.parametrize("n_p", [41, 130, 1100])
+def test_vjp_kernels_give_the_same_bits_on_any_number_of_threads(n_p):
+    """The VJP kernels sum their segment cotangents over blocks of points: the blocks depend
+    on the problem size, not on the thread count, so a process pinned to one core (a worker of
+    flapshell.parallel) and one on every core compute the same gradients.
+    """
+    pts, a, b, g, nrm, rng = _inputs(3, False, n_p=n_p, n_s=60)
+    v_bar = rng.normal(size=(2, n_p, 3))
+    member = (rng.uniform(size=(2, 60)) < 0.6).astype(float)
+    A_bar = rng.normal(size=(n_p, 60))
+    results = []
+    threads = nb.get_num_threads()
+    try:
+        for t in (1, nb.config.NUMBA_NUM_THREADS):
+            nb.set_num_threads(t)
+            sets = segment_velocities_vjp_sets(pts, a, b, g, 1e-3, True, v_bar, member)
+            normal = segment_normal_influence_vjp(pts, nrm, a, b, 1e-3, True, A_bar)
+            results.append([np.asarray(x).tobytes() for x in (*sets, *normal)])
+    finally:
+        nb.set_num_threads(threads)
+    assert results[0] == results[1]
