@@ -66,7 +66,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         return status
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
-    print(f"case {s['case']}, {problem.label} (Eq. {s['equation']}): {s['iterations']} iterations, "
+    eq = "not in the paper" if s["equation"] == "-" else f"Eq. {s['equation']}"
+    print(f"case {s['case']}, {problem.label} ({eq}): {s['iterations']} iterations, "
           f"{'converged' if s['converged'] else 'NOT converged'}"
           + (f" ({s['stop_reason']})" if s["stop_reason"] else ""))
     print(f"{'':>18} {'baseline':>12} {'optimum':>12} {'change':>9}")
@@ -137,7 +138,8 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     o.add_argument("--case", type=int, choices=CASES, required=True,
                    help="clamped-boundary case (paper section 5)")
     o.add_argument("--problem", choices=tuple(PROBLEMS), required=True,
-                   help="max-thrust: Eq. (28), Table 2; min-power: Eq. (29), Table 3")
+                   help="max-thrust: Eq. (28), Table 2; min-power: Eq. (29), Table 3; max-efficiency: "
+                        "maximize eta = CT/CP with the constraints of Eq. (29) (not in the paper)")
     o.add_argument("--max-iter", type=positive_int("--max-iter"), default=50, metavar="K",
                    help="maximum MMA iterations (default 50)")
     o.add_argument("--stress-limit", metavar="PA",

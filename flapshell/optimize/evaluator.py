@@ -288,21 +288,23 @@ class MMAEvaluate:
         if ev_mass is not None and not math.isclose(float(ev_mass), mass, rel_tol=1e-9):
             logger.warning("evaluator mass %.12g kg differs from the closed form %.12g kg",
                            float(ev_mass), mass)
-        if p.name == "max-thrust":
+        if p.objective == "CT":
             f0, df0 = -ct / b.CT, -grads["CT"] / b.CT
-            fval = np.array([mass / b.mass_kg - 1.0])
-            dfdx = (dmass / b.mass_kg)[None, :]
-        else:
+        elif p.objective == "CP":
             f0, df0 = cp / b.CP, grads["CP"] / b.CP
-            fval = np.array([mass / b.mass_kg - 1.0, 1.0 - ct / b.CT])
-            dfdx = np.stack([dmass / b.mass_kg, -grads["CT"] / b.CT])
+        else:  # eta = CT / CP, its gradient by the quotient rule
+            f0, df0 = -(ct / cp) / b.eta, -(grads["CT"] * cp - ct * grads["CP"]) / cp**2 / b.eta
         ks = math.nan
         if p.stress_limit_Pa is not None:
             ks = float(ev.values["stress"])
             if not math.isfinite(ks):
                 raise self._fail(x, "non-finite stress aggregate at this design")
-            fval = np.append(fval, ks / p.stress_limit_Pa - 1.0)
-            dfdx = np.vstack([dfdx, grads["stress"] / p.stress_limit_Pa])
+        rows = {"mass": lambda: (mass / b.mass_kg - 1.0, dmass / b.mass_kg),
+                "thrust": lambda: (1.0 - ct / b.CT, -grads["CT"] / b.CT),
+                "stress": lambda: (ks / p.stress_limit_Pa - 1.0, grads["stress"] / p.stress_limit_Pa)}
+        cons = [rows[name]() for name in p.constraints]
+        fval = np.array([c[0] for c in cons])
+        dfdx = np.stack([c[1] for c in cons])
         summary = getattr(ev, "summary", None) or {}
         vm = summary.get("max_von_mises_Pa", math.nan)
         rec = {"call": self.n_calls, "x_sha1": design_key(x), "failed": False, "CT_ave": ct,

@@ -58,9 +58,10 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
                      changes: Sequence[tuple[float, str]] = ()) -> None:
     """Convergence history (paper Fig. 8) from the columns of ``convergence.csv``.
 
-    Top: the objective in physical units (``CT_ave`` for max-thrust, ``CP_ave`` for min-power)
-    with its baseline value. Middle: the constraint functions as ratios to their limits
-    (``mass / mass0`` and, for min-power, ``CT_ave / CT0``), feasible side below/above 1.
+    Top: the objective in physical units (``CT_ave`` for max-thrust, ``CP_ave`` for min-power,
+    ``eta`` for max-efficiency) with its baseline value. Middle: the constraint functions as
+    ratios to their limits (``mass / mass0`` and, for min-power and max-efficiency,
+    ``CT_ave / CT0``), feasible side below/above 1.
     Bottom: KKT residual (MMA's, and with the best multipliers when the ``stationarity``
     column is present) and maximum violation (log scale). A dashed line marks an iteration
     from which the gradient evaluations used another solver tolerance
@@ -70,13 +71,14 @@ def plot_convergence(conv: Mapping[str, Sequence[float]], problem: str, CT0: flo
     it = np.asarray(conv["iteration"])
     fig = Figure(figsize=(6.5, 7.5))
     ax = fig.subplots(3, 1, sharex=True)
-    key, ref, label = (("CT_ave", CT0, "$C_{T,ave}$") if problem == "max-thrust"
-                       else ("CP_ave", CP0, "$C_{P,ave}$"))
+    key, ref, label = {"max-thrust": ("CT_ave", CT0, "$C_{T,ave}$"),
+                       "min-power": ("CP_ave", CP0, "$C_{P,ave}$"),
+                       "max-efficiency": ("eta", CT0 / CP0, r"$\eta$")}[problem]
     ax[0].plot(it, conv[key], "o-", ms=3, label=f"objective {label}")
     ax[0].axhline(ref, color="0.5", ls=":", label="baseline")
     ax[0].set_ylabel(label)
     ax[1].plot(it, conv["mass_ratio"], "s-", ms=3, label="mass / mass$_0$ (<= 1)")
-    if problem == "min-power":
+    if problem in ("min-power", "max-efficiency"):
         ax[1].plot(it, conv["CT_ratio"], "^-", ms=3, label="$C_{T,ave}$ / $C_{T_0}$ (>= 1)")
     ax[1].axhline(1.0, color="k", lw=0.6)
     ax[1].set_ylabel("constraint ratio")

@@ -6,7 +6,11 @@ section 6:
 * Eq. (28), ``"max-thrust"``: maximize ``CT_ave`` s.t. ``mass <= mass0`` and the element-wise
   bounds of Table 2 (``x_min`` = 0.3, 0.3, 0.15, 0.35 mm for cases 1-4, ``x_max`` = 2 mm);
 * Eq. (29), ``"min-power"``: minimize ``CP_ave`` s.t. ``mass <= mass0``, ``CT_ave >= CT0`` and
-  the bounds of Table 3 (0.15 mm to 2 mm).
+  the bounds of Table 3 (0.15 mm to 2 mm);
+* ``"max-efficiency"`` (section 6 names it, and does not solve it): maximize
+  ``eta = CT_ave / CP_ave`` s.t. ``mass <= mass0``, ``CT_ave >= CT0`` and Table 3's bounds (the
+  constraints of Eq. 29, so that a more efficient wing does not buy its efficiency by giving
+  up thrust).
 
 ``mass0`` is the mass of the uniform design ``cfg.material.thickness`` (0.5 mm; both wings, in
 closed form from the element areas) and ``CT0``/``CP0`` are flapshell's own last-cycle
@@ -17,14 +21,16 @@ Scaling (what MMA sees)
 * design variable ``x_j`` = thickness of element ``j`` in **mm** (so the bounds are the
   tables' numbers and every span ``x_max - x_min`` is 1.65-1.85: MMA's move limit and
   asymptote fractions act on O(1) numbers);
-* objective ``f0 = -CT_ave / CT0`` (Eq. 28) or ``f0 = CP_ave / CP0`` (Eq. 29): -1 or +1 at
-  the baseline;
-* constraints ``g_1 = mass / mass0 - 1 <= 0`` and (Eq. 29) ``g_2 = 1 - CT_ave / CT0 <= 0``:
+* objective ``f0 = -CT_ave / CT0`` (Eq. 28), ``f0 = CP_ave / CP0`` (Eq. 29) or
+  ``f0 = -eta / eta0`` (max-efficiency, ``eta0 = CT0 / CP0``): -1 or +1 at the baseline;
+* constraints ``g_1 = mass / mass0 - 1 <= 0`` and (Eq. 29, max-efficiency)
+  ``g_2 = 1 - CT_ave / CT0 <= 0``:
   fractions of the limit, so ``feas_tol = 1e-4`` means 0.01 % of ``mass0`` or ``CT0``;
   with a stress limit (:func:`with_stress_limit`, not in the paper) also
   ``g_stress = KS / limit - 1 <= 0``, KS the aggregate of the surface von Mises stress over
   the last cycle (:mod:`flapshell.sensitivity.stress`, an upper bound of its peak), last;
-* gradients by the chain rule, ``d/dx_j = 1e-3 d/dt_j`` (``t_j`` in m).
+* gradients by the chain rule, ``d/dx_j = 1e-3 d/dt_j`` (``t_j`` in m); eta's by the quotient
+  rule from those of C_T and C_P.
 
 MMA's own scaling is therefore off (``MMASettings.scaling = "none"``); see
 :func:`paper_run_settings` for the settings used.
@@ -99,9 +105,10 @@ def describe_active(summary: dict) -> str:
 class Problem:
     """One of the paper's optimization problems.
 
-    name : ``"max-thrust"`` (Eq. 28) or ``"min-power"`` (Eq. 29).
-    objective : ``"CT"`` or ``"CP"`` (last-cycle averages, paper Eq. 27).
-    maximize : True for Eq. (28).
+    name : ``"max-thrust"`` (Eq. 28), ``"min-power"`` (Eq. 29) or ``"max-efficiency"``.
+    equation : the paper's equation number, or "-" for a problem the paper does not solve.
+    objective : ``"CT"``, ``"CP"`` or ``"eta"`` (last-cycle averages, paper Eq. 27).
+    maximize : True for Eq. (28) and max-efficiency.
     constraints : ``("mass",)`` or ``("mass", "thrust")``, in the order of MMA's ``f_i``, and
         ``"stress"`` last with a stress limit.
     stress_limit_Pa : None, or the limit of the stress aggregate (:func:`with_stress_limit`).
@@ -116,13 +123,20 @@ class Problem:
     stress_limit_Pa: float | None = None
 
     def bounds_mm(self, case: int) -> tuple[float, float]:
-        """``(x_min, x_max)`` in mm for ``case`` (paper Table 2 or 3)."""
+        """``(x_min, x_max)`` in mm for ``case`` (paper Table 2 or 3; max-efficiency: Table 3's,
+        :data:`EFFICIENCY_BOUNDS_MM`).
+        """
+        if self.name not in PAPER_PROBLEMS:
+            check_case(case)
+            return EFFICIENCY_BOUNDS_MM
         row = paper_row(self.name, case)
         return row.xmin_mm, row.xmax_mm
 
     @property
     def functions(self) -> tuple[str, ...]:
-        """Functions whose gradients the evaluator must return (mass is closed form here)."""
+        """Functions whose gradients the evaluator must return (mass is closed form here; eta's
+        gradient is formed from C_T's and C_P's).
+        """
         base = ("CT",) if self.name == "max-thrust" else ("CT", "CP")
         return base + (("stress",) if self.stress_limit_Pa is not None else ())
 
@@ -139,7 +153,15 @@ PROBLEMS = {
                           "maximize CT_ave s.t. mass <= mass0, x_min <= x <= x_max"),
     "min-power": Problem("min-power", "(29)", "CP", False, ("mass", "thrust"),
                          "minimize CP_ave s.t. mass <= mass0, CT_ave >= CT0, x_min <= x <= x_max"),
+    "max-efficiency": Problem("max-efficiency", "-", "eta", True, ("mass", "thrust"),
+                              "maximize eta = CT_ave / CP_ave s.t. mass <= mass0, CT_ave >= CT0, "
+                              "x_min <= x <= x_max (not solved in the paper)"),
 }
+#: the paper's two problems, those of ``reproduce`` and of its Tables 2 and 3
+PAPER_PROBLEMS = ("max-thrust", "min-power")
+#: ``(x_min, x_max)`` in mm of the max-efficiency problem: Table 3's, the bounds of the power
+#: problem whose constraints it shares
+EFFICIENCY_BOUNDS_MM = (0.15, 2.0)
 
 
 def get_problem(name: str | Problem) -> Problem:
@@ -205,9 +227,13 @@ PAPER_TABLE_3 = {
 
 
 def paper_row(problem: str | Problem, case: int) -> PaperRow:
-    """The paper's table row of ``problem`` (Table 2 or 3) and ``case``."""
+    """The paper's table row of ``problem`` (Table 2 or 3) and ``case``; a ValueError for a
+    problem the paper does not solve.
+    """
     p = get_problem(problem)
     case = check_case(case)
+    if p.name not in PAPER_PROBLEMS:
+        raise ValueError(f"problem {p.name!r} has no table in the paper (its problems: {PAPER_PROBLEMS})")
     return (PAPER_TABLE_2 if p.name == "max-thrust" else PAPER_TABLE_3)[case]
 
 

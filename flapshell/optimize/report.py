@@ -64,12 +64,12 @@ def convergence_table(ckpt: Path, problem: Problem, baseline: Baseline, schedule
     for k, it in enumerate(hist["iteration"]):
         f0 = float(hist["objective"][k])
         e = evals.get(str(hist["x_sha1"][k]), {})
-        if problem.name == "max-thrust":
+        if problem.objective == "CT":
             ct = e.get("CT_ave", -f0 * baseline.CT)
             cp = e.get("CP_ave", math.nan)
-        else:
+        else:  # the thrust constraint is g_2
             ct = e.get("CT_ave", (1.0 - float(hist["constraint_2"][k])) * baseline.CT)
-            cp = e.get("CP_ave", f0 * baseline.CP)
+            cp = e.get("CP_ave", f0 * baseline.CP if problem.objective == "CP" else ct / (-f0 * baseline.eta))
         mass = float(e.get("mass_kg", (1.0 + float(hist["constraint_1"][k])) * baseline.mass_kg))
         vals = {"iteration": int(it), "objective_scaled": f0, "CT_ave": float(ct),
                 "CP_ave": float(cp), "eta": float(e.get("eta", ct / cp if cp else math.nan)),
@@ -129,12 +129,12 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
                       if not r.get("failed") and r["x_sha1"] == design_key(result.x)), None)
     fval = np.atleast_1d(result.fval)
     mass = mass_kg
-    if p.name == "max-thrust":
+    if p.objective == "CT":
         ct_opt = -result.f0 * baseline.CT
         cp_opt = last_eval["CP_ave"] if last_eval else math.nan
-    else:
+    else:  # the thrust constraint is g_2
         ct_opt = (1.0 - float(fval[1])) * baseline.CT
-        cp_opt = result.f0 * baseline.CP
+        cp_opt = result.f0 * baseline.CP if p.objective == "CP" else ct_opt / (-result.f0 * baseline.eta)
     eta_opt = last_eval["eta"] if last_eval else ct_opt / cp_opt
     optimizer = {"mass_kg": mass, "CT_ave": float(ct_opt), "CP_ave": float(cp_opt),
                  "eta": float(eta_opt),
@@ -181,8 +181,8 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
         "case": cfg.case, "n_design_variables": mesh.n_elements, "bounds_mm": [xmin, xmax],
         "units": "mass in kg (both wings); CT_ave, CP_ave, eta last-cycle averages (paper Eq. 27, "
                  "from the verification run); stress in Pa",
-        "scaling": "x = thickness in mm; f0 = -CT/CT0 (max-thrust) or CP/CP0 (min-power); "
-                   "g_mass = mass/mass0 - 1; g_thrust = 1 - CT/CT0",
+        "scaling": "x = thickness in mm; f0 = -CT/CT0 (max-thrust), CP/CP0 (min-power) or -eta/eta0 "
+                   "(max-efficiency); g_mass = mass/mass0 - 1; g_thrust = 1 - CT/CT0",
         "baseline": base,
         "optimum": opt,
         "relative_change": {k: opt[k] / base[k] - 1.0 for k in ("mass_kg", "CT_ave", "CP_ave", "eta")},

@@ -38,7 +38,7 @@ from flapshell.optimize.checkpoint import iteration_files
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.evaluator import default_evaluate
 from flapshell.optimize.paper_report import paper_checks, run_digest, tables_markdown
-from flapshell.optimize.problems import PROBLEMS, check_case
+from flapshell.optimize.problems import PAPER_PROBLEMS, PROBLEMS, check_case
 from flapshell.parallel import Job, Workers, run_jobs
 
 logger = logging.getLogger(__name__)
@@ -123,7 +123,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     n_iter = max_iter if max_iter is not None else (QUICK_MAX_ITER if quick else FULL_MAX_ITER)
     out = Path(out_dir)
     for c in cases:  # refuse before any work
-        for p in PROBLEMS:
+        for p in PAPER_PROBLEMS:
             check_resume(_run_dir(out, c, p) / "checkpoint", resume)
     if evaluate is None:
         evaluate = default_evaluate()
@@ -137,7 +137,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     # Two rounds of jobs, each one results folder: the baselines, then the optimizations of
     # the cases whose baseline ran (each finds its case's baseline folder beside its own).
     serial_progress = progress if workers.serial else None
-    say(f"reproduce: {len(cases)} baselines and {len(cases) * len(PROBLEMS)} optimizations on "
+    say(f"reproduce: {len(cases)} baselines and {len(cases) * len(PAPER_PROBLEMS)} optimizations on "
         f"{workers.describe()}")
     base_jobs = [Job(f"case{c}/baseline", baseline_job,
                      (replace(run_cfg, case=c), out / f"case{c}" / "baseline", forward, serial_progress))
@@ -148,13 +148,13 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     for c in cases:
         failure = bases[f"case{c}/baseline"].get("failed")
         if failure is not None:
-            for p in PROBLEMS:
+            for p in PAPER_PROBLEMS:
                 runs[f"case{c}/{p}"] = {"case": c, "problem": p, "failed": f"baseline: {failure}"}
             say(f"case {c}: baseline failed: {failure}")
             continue
         opt_jobs += [Job(f"case{c}/{p}", optimize_job,
                          (replace(run_cfg, case=c), c, p, _run_dir(out, c, p), n_iter, resume, evaluate,
-                          forward, serial_progress)) for p in PROBLEMS]
+                          forward, serial_progress)) for p in PAPER_PROBLEMS]
     n_done = 0
 
     def finished(key: str, record: dict) -> None:
@@ -166,7 +166,7 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
         say(f"[{n_done}/{len(opt_jobs)}] {key.replace('/', ', ')}: {what}")
 
     runs.update(run_jobs(opt_jobs, workers, done=finished))
-    runs = {f"case{c}/{p}": runs[f"case{c}/{p}"] for c in cases for p in PROBLEMS}
+    runs = {f"case{c}/{p}": runs[f"case{c}/{p}"] for c in cases for p in PAPER_PROBLEMS}
     for c in cases:
         _case_figures(out, c, run_cfg, runs)
     wall = time.perf_counter() - t_start
@@ -239,7 +239,7 @@ def _case_figures(out: Path, case: int, cfg: Config, runs: dict) -> None:
     designs, histories = {}, {}
     if (folder / "baseline" / "summary.json").is_file():
         histories["baseline"] = figures.load_run(folder / "baseline")
-    for p in PROBLEMS:
+    for p in PAPER_PROBLEMS:
         s = runs.get(f"case{case}/{p}", {})
         if "failed" in s or not s:
             continue

@@ -28,6 +28,7 @@ from flapshell.optimize.problems import (
     constraint_activity,
     describe_active,
     get_problem,
+    paper_row,
     paper_run_settings,
     uniform_mass,
     with_stress_limit,
@@ -62,7 +63,7 @@ def test_uniform_mass_is_7_g_for_the_paper_wing():
     assert uniform_mass(CFG) == pytest.approx(7e-3, rel=1e-14)
 
 
-@pytest.mark.parametrize("name", ["max-thrust", "min-power"])
+@pytest.mark.parametrize("name", ["max-thrust", "min-power", "max-efficiency"])
 def test_scaled_functions_and_their_gradients(tmp_path, name):
     """Baseline values -1/+1 and 0; gradients (per mm) equal central differences of f(x)."""
     fp = FakePhysics()
@@ -70,7 +71,7 @@ def test_scaled_functions_and_their_gradients(tmp_path, name):
     fun = MMAEvaluate(CFG, name, base, evaluate=fp.evaluate)
     x0 = np.full(N_EL, 0.5)
     f0, g0, fv, J = fun(x0)
-    assert f0 == pytest.approx(-1.0 if name == "max-thrust" else 1.0, abs=1e-14)
+    assert f0 == pytest.approx(1.0 if name == "min-power" else -1.0, abs=1e-14)
     np.testing.assert_allclose(fv, 0.0, atol=1e-14)
     assert fp.requested[-1] == (("CT",) if name == "max-thrust" else ("CT", "CP"))
     rng = np.random.default_rng(6)
@@ -89,6 +90,8 @@ def test_scaled_functions_and_their_gradients(tmp_path, name):
     assert fun.mass_kg(x) == pytest.approx(7e-3 * np.mean(x) / 0.5, rel=1e-12)
     if name == "min-power":
         assert f0 == pytest.approx(cp / base.CP) and fv[1] == pytest.approx(1 - ct / base.CT)
+    if name == "max-efficiency":
+        assert f0 == pytest.approx(-(ct / cp) / base.eta) and fv[1] == pytest.approx(1 - ct / base.CT)
 
 
 def test_solver_failures_become_evaluation_failed(tmp_path, caplog):
@@ -521,3 +524,58 @@ def dmass_of(x_mm):
     from flapshell.optimize.problems import element_mass_gradient
 
     return element_mass_gradient(CFG) * 1e-3
+
+
+@pytest.mark.parametrize("limit", [None, "binding"])
+def test_max_efficiency_reaches_the_optimum_slsqp_finds(tmp_path, limit):
+    """Maximize eta = CT / CP s.t. mass <= mass0, CT >= CT0 (and a stress limit between the
+    uniform wing's stress and that of the unconstrained efficiency optimum): MMA ends at the
+    optimum SciPy's SLSQP finds independently from the fake physics' closed forms (eta to
+    1e-5, the design to 0.01 mm), every constraint met, eta above the baseline's.
+    """
+    from scipy.optimize import minimize
+
+    m0, lo = uniform_mass(CFG), 0.15
+    ct0 = ct_cp(CFG, np.full(N_EL, 0.5))[0]
+
+    def neg_eta(x):
+        ct, cp, dct, dcp = ct_cp(CFG, x)
+        return -ct / cp, -(dct * cp - ct * dcp) / cp**2
+
+    cons = [{"type": "ineq", "fun": lambda x: 1.0 - mass_of(x) / m0, "jac": lambda x: -dmass_of(x) / m0},
+            {"type": "ineq", "fun": lambda x: ct_cp(CFG, x)[0] / ct0 - 1.0, "jac": lambda x: ct_cp(CFG, x)[2] / ct0}]
+
+    def slsqp(constraints):
+        r = minimize(lambda x: neg_eta(x)[0], np.full(N_EL, 0.5), jac=lambda x: neg_eta(x)[1],
+                     bounds=[(lo, 2.0)] * N_EL, method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000},
+                     constraints=constraints)
+        assert r.success, r.message
+        return r.x
+
+    problem = get_problem("max-efficiency")
+    assert problem.functions == ("CT", "CP") and problem.bounds_mm(2) == (0.15, 2.0)
+    if limit is not None:
+        s_free = stress(CFG, slsqp(cons))[0]
+        limit = 0.5 * (stress(CFG, np.full(N_EL, 0.5))[0] + s_free)
+        cons = cons + [{"type": "ineq", "fun": lambda x: 1.0 - stress(CFG, x)[0] / limit,
+                        "jac": lambda x: -stress(CFG, x)[1] / limit}]
+        problem = with_stress_limit("max-efficiency", limit)
+        assert problem.functions == ("CT", "CP", "stress")
+    x_ref = slsqp(cons)
+    fp = FakePhysics()
+    out = optimize_case(CFG, 2, problem, tmp_path / "run", max_iter=80, evaluate=fp.evaluate,
+                        forward=fp.forward)
+    s = out.summary
+    eta_ref = -neg_eta(x_ref)[0]
+    assert s["problem"] == "max-efficiency" and s["equation"] == "-"
+    assert s["optimum"]["eta"] == pytest.approx(eta_ref, rel=1e-5)
+    np.testing.assert_allclose(out.thickness_m * 1e3, x_ref, atol=0.01)
+    assert s["relative_change"]["eta"] > 0 and all(c["satisfied"] for c in s["constraints"])
+    assert [c["name"] for c in s["constraints"]] == ["mass", "thrust"] + (["stress"] if limit else [])
+    if limit is not None:
+        assert "stress" in s["active_constraints"]
+    conv = np.genfromtxt(tmp_path / "run" / "convergence.csv", delimiter=",", names=True)
+    assert conv["objective_scaled"][0] == pytest.approx(-1.0, abs=1e-14)  # -eta / eta0 at the start
+    assert conv["eta"][-1] == pytest.approx(s["optimum"]["eta"], rel=1e-9)
+    with pytest.raises(ValueError, match="has no table in the paper"):
+        paper_row("max-efficiency", 1)
