@@ -6,7 +6,8 @@
   runs are converged to 1e-12 (Newton and sub-iterations) so that their error is far below
   the difference.
 * Adjoint against the direct method (paper Eq. 23, forward mode) on the same direction:
-  relative 1e-8 (both solve their step systems to 1e-10 relative).
+  relative 1e-8 (both solve their step systems to 1e-10 relative); C_L to 1e-8 of the size
+  of its dot product's terms (its round-off floor, measured: the test's docstring).
 * Mass gradient against its closed form 2 rho A_e (and the run summary's mass).
 """
 
@@ -62,10 +63,19 @@ def test_lift_gradient_matches_central_difference(gradients, direction, finite_d
 
 
 def test_adjoint_equals_direct_method(coarse_run, gradients, direction):
+    """The two are transposes of one linearization, so they differ by the solvers' tolerance
+    and round-off. C_T, C_P: relative 1e-8. C_L: 1e-8 of ||g|| ||d||. The lift's directional
+    derivative carries about 1e-8 of relative round-off here whatever the step solves'
+    tolerance: 1.0e-8 at GMRES 1e-10 and 1.2e-8 at 1e-12, measured on the VJP kernels'
+    size-fixed blocks (2.5e-9 and 5.4e-9 with blocks per thread). That is 2.3e-9 of
+    ||g|| ||d||, the size of the terms of the dot product.
+    """
     g, rep = gradients
     d, rep_d = direct_derivatives(coarse_run["run"], direction[None], ("CT", "CP", "CL"))
-    for k in ("CT", "CP", "CL"):
+    for k in ("CT", "CP"):
         assert g[k] @ direction == pytest.approx(d[k][0], rel=1e-8), k
+    scale = np.linalg.norm(g["CL"]) * np.linalg.norm(direction)
+    assert abs(g["CL"] @ direction - d["CL"][0]) <= 1e-8 * scale
     assert rep.max_residual <= 1e-9 and rep_d.max_residual <= 1e-9
 
 
