@@ -45,8 +45,8 @@ from flapshell.sensitivity.adjoint import check_gradient_config
 log = logging.getLogger(__name__)
 
 #: the results of a point that go into sweep.csv (those its run has), after the swept values
-COLUMNS = ("CT_ave", "CP_ave", "eta", "CL_ave", "mass_kg", "max_von_mises_last_cycle_Pa", "tip_w_max_m",
-           "wall_time_s")
+COLUMNS = ("CT_ave", "CP_ave", "eta", "CL_ave", "mass_kg", "max_von_mises_last_cycle_Pa", "stress_ks_Pa",
+           "tip_w_max_m", "wall_time_s")
 #: the quantities drawn against each swept key
 PLOTTED = (("CT_ave", "C_T"), ("CP_ave", "C_P"), ("eta", "eta"))
 KINDS = ("flexible", "rigid", "gradient")
@@ -159,9 +159,11 @@ def point_job(cfg: Config, kind: str, folder: Path, thickness=None, functions: S
 
 
 def _row(summary: dict) -> dict:
-    """The ``COLUMNS`` a run's summary has; a gradient summary's ``values`` under those names."""
+    """The ``COLUMNS`` a run's summary has; a gradient summary's ``values`` under those names
+    (the stress aggregate as ``stress_ks_Pa``).
+    """
     flat = dict(summary)
-    names = {"CT": "CT_ave", "CP": "CP_ave", "CL": "CL_ave", "eta": "eta", "mass": "mass_kg"}
+    names = {"CT": "CT_ave", "CP": "CP_ave", "CL": "CL_ave", "eta": "eta", "mass": "mass_kg", "stress": "stress_ks_Pa"}
     for f, v in summary.get("values", {}).items():
         if f in names:
             flat[names[f]] = v
