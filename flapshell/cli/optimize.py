@@ -66,8 +66,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         return status
     s = res.summary
     b, o, r = s["baseline"], s["optimum"], s["relative_change"]
-    eq = "not in the paper" if s["equation"] == "-" else f"Eq. {s['equation']}"
-    print(f"case {s['case']}, {problem.label} ({eq}): {s['iterations']} iterations, "
+    print(f"case {s['case']}, {problem.label} ({problem.source}): {s['iterations']} iterations, "
           f"{'converged' if s['converged'] else 'NOT converged'}"
           + (f" ({s['stop_reason']})" if s["stop_reason"] else ""))
     print(f"{'':>18} {'baseline':>12} {'optimum':>12} {'change':>9}")

@@ -296,7 +296,7 @@ def _write_figures(plan: CasePlan, conv: dict, baseline: Baseline, thickness: np
                    changes: list[dict]) -> None:
     p, case, out_dir = plan.problem, plan.cfg.case, plan.out_dir
     figures.plot_convergence(conv, p.name, baseline.CT, baseline.CP, out_dir / ".convergence.png",
-                             title=f"Case {case}, {p.label} (Eq. {p.equation})",
+                             title=f"Case {case}, {p.label} ({p.source})",
                              changes=[(c["from_iteration"] + 0.5, describe_change(c))
                                       for c in changes])
     replace_file(out_dir / ".convergence.png", out_dir / "convergence.png")
@@ -425,7 +425,7 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     t_baseline = time.perf_counter() - t0
     _record_problem(plan, baseline, say)
     xmin, xmax = plan.bounds
-    say(f"case {cfg.case}, {p.label} (Eq. {p.equation}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
+    say(f"case {cfg.case}, {p.label} ({p.source}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
         f"CT0 = {baseline.CT:.6g}, CP0 = {baseline.CP:.6g}; bounds [{xmin}, {xmax}] mm, "
         f"{plan.mesh.n_elements} design variables")
 

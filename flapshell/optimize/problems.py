@@ -141,6 +141,11 @@ class Problem:
         return base + (("stress",) if self.stress_limit_Pa is not None else ())
 
     @property
+    def source(self) -> str:
+        """Where the problem comes from: ``"Eq. (28)"``, or ``"not in the paper"``."""
+        return "not in the paper" if self.equation == "-" else f"Eq. {self.equation}"
+
+    @property
     def label(self) -> str:
         """The problem's name, with its stress limit: ``"max-thrust, stress <= 80 MPa"``."""
         if self.stress_limit_Pa is None:
