@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from flapshell.config import Config, ConfigError, with_overrides
+from flapshell.config import CASES, FORCE_METHODS, Config, ConfigError, with_overrides
 from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers
 
 
@@ -31,6 +31,20 @@ def positive_int(name: str):
 def open_unit_float(name: str):
     """Argparse type of a float in (0, 1), e.g. a solver tolerance, for flag ``name``."""
     return checked(name, float, "a number", lambda v: 0.0 < v < 1.0, "lie in (0, 1)")
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The flags of one run's configuration, as :func:`build_config` reads them: ``--case``,
+    ``--config``, ``--thickness``, ``--force-method``, ``--cycles``, ``--steps-per-cycle``.
+    """
+    parser.add_argument("--case", type=int, choices=CASES, help="clamped-boundary case (paper section 5)")
+    parser.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
+    parser.add_argument("--thickness", metavar="FILE",
+                        help="element thicknesses (m): CSV or NPY, one value per element")
+    parser.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
+    parser.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
+    parser.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
+                        help="time steps per cycle")
 
 
 def build_config(args: argparse.Namespace) -> Config:

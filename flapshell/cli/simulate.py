@@ -8,8 +8,7 @@ from pathlib import Path
 
 from flapshell import runs
 from flapshell.animation import COLORS
-from flapshell.cli.options import build_config, positive_int
-from flapshell.config import CASES, FORCE_METHODS
+from flapshell.cli.options import add_run_options, build_config
 from flapshell.io import read_thickness
 from flapshell.mesh import wing_mesh
 
@@ -76,13 +75,7 @@ def add_parser(subparsers) -> None:
     mode = s.add_mutually_exclusive_group()
     mode.add_argument("--rigid", action="store_true", help="rigid wing, aerodynamics only")
     mode.add_argument("--in-vacuo", action="store_true", help="flexible wing, inertial loads only (no air)")
-    s.add_argument("--case", type=int, choices=CASES, help="clamped-boundary case (paper section 5)")
-    s.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
-    s.add_argument("--thickness", metavar="FILE", help="element thicknesses (m): CSV or NPY, one value per element")
-    s.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
-    s.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
-    s.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
-                   help="time steps per cycle")
+    add_run_options(s)
     s.add_argument("--vtk", action="store_true", help="also write a VTK time series of wing and wake (flexible)")
     s.add_argument("--animate", action="store_true",
                    help="also write animation.mp4 of the last cycle: wing pair, wake, C_T and C_L "

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from flapshell.cli.options import add_worker_options, build_config, positive_int, reporter, workers_of
-from flapshell.config import CASES, FORCE_METHODS
+from flapshell.cli.options import add_run_options, add_worker_options, build_config, reporter, workers_of
 from flapshell.sensitivity import FUNCTIONS
 from flapshell.sweep import parse_setting, sweep
 
@@ -37,13 +36,7 @@ def add_parser(subparsers) -> None:
     mode.add_argument("--gradient", action="store_true", help="values and adjoint gradients at every point")
     s.add_argument("--function", action="append", choices=FUNCTIONS,
                    help="with --gradient: a function to differentiate (repeatable; default CT, CP, eta, mass)")
-    s.add_argument("--case", type=int, choices=CASES, help="clamped-boundary case (paper section 5)")
-    s.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
-    s.add_argument("--thickness", metavar="FILE", help="element thicknesses (m) of every point: CSV or NPY")
-    s.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
-    s.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
-    s.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
-                   help="time steps per cycle")
+    add_run_options(s)
     s.add_argument("--out", metavar="DIR", default="results/sweep", help="output folder (default results/sweep)")
     add_worker_options(s)
     s.add_argument("--quiet", action="store_true", help="no progress output")
