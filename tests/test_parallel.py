@@ -89,7 +89,7 @@ def _sweep(tmp_path: Path, name: str, *extra: str) -> Path:
 
 def test_sweep_is_the_same_in_this_process_and_on_a_dask_cluster(tmp_path):
     pytest.importorskip("distributed")
-    serial = _sweep(tmp_path, "serial")
+    serial = _sweep(tmp_path, "serial", "--workers", "1")
     rows = _table(serial)
     assert [(r["kinematics.omega"], r["flow.velocity"]) for r in rows] == [("35.0", "5.0"), ("40.0", "5.0")]
     assert all(float(r["CT_ave"]) > 0 and r["failed"] == "" for r in rows)
@@ -103,7 +103,7 @@ def test_sweep_is_the_same_in_this_process_and_on_a_dask_cluster(tmp_path):
     assert (serial / "sweep_kinematics.omega.png").stat().st_size > 1000
     assert not (serial / "sweep_flow.velocity.png").exists()  # one value: nothing to draw against
     # run again: every point is read back, nothing is run
-    again = _sweep(tmp_path, "serial")
+    again = _sweep(tmp_path, "serial", "--workers", "1")
     assert _table(again) == rows
     summary = json.loads((again / "summary.json").read_text())
     assert all(r["reused"] for r in summary["rows"])

@@ -176,6 +176,7 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="run only this case (repeatable; default all four)")
     r.add_argument("--resume", action="store_true", help="continue interrupted optimizations")
     r.add_argument("--config", metavar="FILE", help="TOML file of base parameters (--quick coarsens it)")
-    add_worker_options(r)
+    # a replaced evaluator or forward runner (tests) runs in this process: it need not pickle
+    add_worker_options(r, default=1 if evaluate is not None or forward is not None else None)
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_reproduce, evaluate_fn=evaluate, forward_fn=forward)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from flapshell.config import CASES, FORCE_METHODS, Config, ConfigError, with_overrides
-from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers
+from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers, available_cores
 
 
 def checked(name: str, convert, kind: str, ok, requirement: str):
@@ -79,11 +79,15 @@ def scheduler_address(text: str) -> str:
         f"address starting with one of {', '.join(SCHEDULER_PROTOCOLS)}, got {text!r}")
 
 
-def add_worker_options(parser: argparse.ArgumentParser) -> None:
-    """``--workers N`` and ``--scheduler ADDRESS`` of a command that runs independent jobs."""
-    parser.add_argument("--workers", type=positive_int("--workers"), default=1, metavar="N",
-                        help="run the independent jobs on N local processes (default 1: one after the "
-                             "other in this process), or on N LocalCluster workers with --scheduler local")
+def add_worker_options(parser: argparse.ArgumentParser, default: int | None = None) -> None:
+    """``--workers N`` and ``--scheduler ADDRESS`` of a command that runs independent jobs;
+    ``default`` workers, or one per core this process may use.
+    """
+    n = available_cores() if default is None else default
+    parser.add_argument("--workers", type=positive_int("--workers"), default=n, metavar="N",
+                        help=f"run the independent jobs on N pinned local processes (default {n}: one per "
+                             "core; 1: one after the other in this process), or on N LocalCluster workers "
+                             "with --scheduler local")
     parser.add_argument("--scheduler", type=scheduler_address, metavar="ADDRESS",
                         help="run the jobs on Dask (pip install 'flapshell[dask]'): 'local' starts a "
                              "LocalCluster of --workers workers, tcp://HOST:PORT uses a running scheduler")

@@ -204,3 +204,19 @@ def test_resume_in_a_new_process_is_bit_for_bit_real_physics(tmp_path):
             assert np.array_equal(a[key], b[key]), f"{fa.name}: {key}"
     assert ((tmp_path / "resumed" / "thickness.csv").read_bytes()
             == (tmp_path / "straight" / "thickness.csv").read_bytes())
+
+
+@pytest.mark.slow
+def test_reproduce_quick_on_two_workers_is_the_serial_run(tmp_path, capsys):
+    """``reproduce --quick --workers 2`` and ``--workers 1``: the same optima, histories and
+    verification runs, bit for bit (measured in docs/performance.md, "Many runs side by side").
+    """
+    for name, n in (("serial", "1"), ("two", "2")):
+        assert main(["reproduce", "--quick", "--workers", n, "--out", str(tmp_path / name), "--quiet"]) == 0
+    for c in (1, 2, 3, 4):
+        for p in ("max-thrust", "min-power"):
+            a, b = tmp_path / "serial" / f"case{c}" / p, tmp_path / "two" / f"case{c}" / p
+            for f in ("thickness.csv", "history.csv", "convergence.csv"):
+                assert (a / f).read_bytes() == (b / f).read_bytes(), (c, p, f)
+            sa, sb = (json.loads((x / "summary.json").read_text()) for x in (a, b))
+            assert sa["optimum"] == sb["optimum"] and sa["verification"] == sb["verification"]
