@@ -93,6 +93,28 @@ def test_step_fraction_shedding_plunge_is_step_converged_at_k01(method):
         assert p80["CT"] == pytest.approx(th["CT"], rel=0.02)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("k", [0.2, 0.5])
+def test_plunge_converges_to_theodorsen_under_chordwise_refinement(k):
+    """Plunge at k = 0.2 and 0.5 (0.3 U dt shedding, AR = 16, h0 = 0.1 c) on 4, 8, 16
+    chordwise panels with 40, 80, 160 steps per cycle: the lift amplitude's error against
+    Theodorsen (NACA Rep. 496) falls at about first order (each halving takes away 40-50 % of
+    it) and its Richardson limit lies within 1.5 % of the theory, for both force methods; the
+    Kutta-Joukowski mean thrust lies within 2 % of Garrick (NACA Rep. 567) from 8 panels on
+    (docs/verification.md, "Chordwise refinement of the plunge").
+    """
+    th = va.plunge_theory(k, 0.2)
+    for method in ("pressure", "kutta-joukowski"):
+        runs = [va.plunge(method, k=k, nc=nc, steps_per_cycle=10 * nc, shedding_fraction=0.3) for nc in (4, 8, 16)]
+        e = [r["CL_amp"] / th["CL_amp"] - 1 for r in runs]
+        assert e[0] > e[1] > e[2] > 0 and 0.4 < e[2] / e[1] < 0.7 and 0.4 < e[1] / e[0] < 0.7, (method, e)
+        ratio = (e[0] - e[1]) / (e[1] - e[2])
+        assert abs(e[2] - (e[1] - e[2]) / (ratio - 1)) < 0.015, (method, e)
+        if method == "kutta-joukowski":
+            for r in runs[1:]:
+                assert r["CT"] == pytest.approx(th["CT"], rel=0.02)
+
+
 def test_theodorsen_function_known_values():
     """C(k) at k = 0.2: F = 0.7276, G = -0.1886 (Bisplinghoff, Ashley & Halfman, Table 5-1)."""
     C = va.theodorsen(0.2)
