@@ -160,13 +160,76 @@ def plunge_theory(k: float, h0_over_b: float) -> dict[str, float]:
     }
 
 
+def first_harmonic(t: np.ndarray, x: np.ndarray, omega: float) -> complex:
+    """The complex amplitude X of x(t) ~ Re(X e^(i omega t)) over whole periods of ``t`` (a
+    discrete Fourier coefficient of equally spaced samples).
+    """
+    return complex(2.0 * np.mean(np.asarray(x) * np.exp(-1j * omega * np.asarray(t))))
+
+
+def plunge_lift_phasor(k: float, h0_over_b: float) -> complex:
+    """Theodorsen's 2-D lift of the plunge h = h0 sin(omega t) (h and the lift positive up) as
+    the complex amplitude of C_L on the chord: (pi k^2 - 2 pi i k C(k)) (-i h0 / b).
+    """
+    return (math.pi * k * k - 2j * math.pi * k * theodorsen(k)) * (-1j * h0_over_b)
+
+
+def pitch_lift_phasor(k: float, alpha0: float) -> complex:
+    """Theodorsen's 2-D lift of the pitch alpha = alpha0 sin(omega t) about the quarter chord
+    (a = -1/2, nose up positive) as the complex amplitude of C_L on the chord:
+    (pi (i k - k^2 / 2) + 2 pi C(k) (1 + i k)) (-i alpha0)
+    (NACA Report 496: L = pi rho b^2 (U alpha' - b a alpha'') + 2 pi rho U b C(k) (U alpha + b (1/2 - a) alpha')).
+    """
+    return (math.pi * (1j * k - 0.5 * k * k) + 2.0 * math.pi * theodorsen(k) * (1.0 + 1j * k)) * (-1j * alpha0)
+
+
+def pitch(force_method: str = "pressure", k: float = 0.2, alpha0_deg: float = 1.0, nc: int = 8, ns: int = 16,
+          half_span: float = 8.0, steps_per_cycle: int = 80, n_cycles: int = 4,
+          shedding_fraction: float | None = 0.3) -> dict[str, complex | float]:
+    """Small-amplitude harmonic pitch about the quarter chord of an AR = 16 flat wing; the lift
+    of the section at the symmetry plane, as for :func:`plunge`.
+
+    Returns ``CL`` (the complex amplitude of C_L on the chord, :func:`first_harmonic` of the
+    last cycle, referred to alpha = alpha0 sin(omega t)) and its amplitude ``CL_amp``.
+    """
+    chord, U = 1.0, 1.0
+    a0 = math.radians(alpha0_deg)
+    omega = 2 * k * U / chord
+    T = 2 * math.pi / omega
+    P0 = flat_wing(nc, ns, chord, half_span)
+    xp = 0.25 * chord
+    dx = P0[..., 0] - xp
+
+    def motion(t: float):
+        al, al_dot = a0 * math.sin(omega * t), a0 * omega * math.cos(omega * t)
+        P = P0.copy()
+        P[..., 0] = xp + dx * math.cos(al)
+        P[..., 2] = -dx * math.sin(al)
+        V = np.zeros_like(P)
+        V[..., 0] = -dx * math.sin(al) * al_dot
+        V[..., 2] = -dx * math.cos(al) * al_dot
+        return P, V
+
+    dt = T / steps_per_cycle
+    te = QUARTER_PANEL if shedding_fraction is None else shedding_fraction * U * dt / (chord / nc)
+    prm = AeroParams(v_inf=np.array([U, 0.0, 0.0]), rho=1.0, core=CORE, n_free=0, force_method=force_method,
+                     te_fraction=te)
+    h = march(motion, steps_per_cycle * n_cycles, dt, prm, ns)
+    db = half_span / ns
+    cl = 2.0 * h.nodal_forces[:, :, 0, 2].sum(axis=1) / (0.5 * U * U * chord * db)
+    last = slice(-steps_per_cycle, None)
+    X = first_harmonic(h.t[last], cl[last], omega)
+    return {"CL": X, "CL_amp": abs(X)}
+
+
 def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.1, nc: int = 4,
            ns: int = 16, half_span: float = 8.0, steps_per_cycle: int = 40, n_cycles: int = 4,
            shedding_fraction: float | None = None) -> dict[str, float]:
     """Small-amplitude harmonic plunge of an AR = 16 flat wing; section loads at the symmetry plane.
 
-    Returns the last-cycle mean thrust and power coefficients and the lift amplitude of the
-    root section (the most two-dimensional one), per unit span, on the chord.
+    Returns the last-cycle mean thrust and power coefficients, the lift amplitude of the root
+    section (the most two-dimensional one), per unit span, on the chord, and the complex
+    amplitude ``CL`` of its first harmonic (:func:`first_harmonic`, against h0 sin(omega t)).
     ``shedding_fraction`` None sheds a quarter panel behind the trailing edge, a number that
     fraction of U dt (``aero.shedding``).
     """
@@ -197,7 +260,7 @@ def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.
     last = slice(-steps_per_cycle, None)
     cl = f_root[last, 2]
     return {"CT": float(-f_root[last, 0].mean()), "CP": float(cp[last].mean()),
-            "CL_amp": float(0.5 * (cl.max() - cl.min()))}
+            "CL_amp": float(0.5 * (cl.max() - cl.min())), "CL": first_harmonic(h.t[last], cl, omega)}
 
 
 def mirror_equivalence(force_method: str = "kutta-joukowski", n_free: int = 3) -> dict[str, float]:

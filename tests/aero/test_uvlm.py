@@ -115,6 +115,24 @@ def test_plunge_converges_to_theodorsen_under_chordwise_refinement(k):
                 assert r["CT"] == pytest.approx(th["CT"], rel=0.02)
 
 
+@pytest.mark.parametrize("method", ["pressure", "kutta-joukowski"])
+def test_pitch_about_the_quarter_chord_against_theodorsen(method):
+    """Harmonic pitch about the quarter chord, alpha = 1 deg sin(omega t), k = 0.1, AR = 16,
+    8 chordwise panels, 80 steps per cycle, 0.3 U dt shedding, the symmetry-plane section: the
+    first harmonic of C_L within 1 % of Theodorsen's amplitude (NACA Rep. 496, a = -1/2) and
+    within 3 degrees of its phase (measured: +0.13 % and +2.6 degrees; the phase lead falls to
+    1.6 degrees on 16 panels, docs/verification.md); the plunge's phase at k = 0.2 likewise.
+    """
+    th = va.pitch_lift_phasor(0.1, math.radians(1.0))
+    p = va.pitch(method, k=0.1, nc=8, steps_per_cycle=80)
+    r = p["CL"] / th
+    assert abs(abs(r) - 1) < 0.01
+    assert abs(math.degrees(np.angle(r))) < 3.0
+    q = va.plunge(method, k=0.2, nc=8, steps_per_cycle=80, shedding_fraction=0.3)
+    rq = q["CL"] / va.plunge_lift_phasor(0.2, 0.2)
+    assert abs(math.degrees(np.angle(rq))) < 3.0 and abs(abs(rq) - 1) < 0.03
+
+
 def test_theodorsen_function_known_values():
     """C(k) at k = 0.2: F = 0.7276, G = -0.1886 (Bisplinghoff, Ashley & Halfman, Table 5-1)."""
     C = va.theodorsen(0.2)
