@@ -29,6 +29,7 @@ from flapshell.optimize.mma import MMASettings
 from flapshell.optimize.problems import PROBLEMS, describe_active, with_stress_limit
 from flapshell.optimize.reproduce import reproduce
 from flapshell.sensitivity import SOLVE_FAILURES
+from flapshell.sensitivity.stress import WINDOWS
 
 #: what ends an optimization with exit status 3
 FAILED_SOLVES = SOLVE_FAILURES + (OptimizationFailed,)
@@ -57,7 +58,10 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     limit = args.stress_limit
     tag = "" if limit is None else f"-stress{limit / 1e6:g}MPa"
     out = Path(args.out) if args.out else Path("results") / "optimize" / f"case{args.case}-{args.problem}{tag}"
-    problem = with_stress_limit(args.problem, limit)
+    if args.stress_window is not None and limit is None:
+        print("error: --stress-window needs --stress-limit", file=sys.stderr)
+        return 2
+    problem = with_stress_limit(args.problem, limit, args.stress_window or "last-cycle")
     res, status = _run(lambda: optimize_case(
         build_config(args), args.case, problem, out, max_iter=args.max_iter, resume=args.resume,
         evaluate=args.evaluate_fn, progress=reporter(args), forward=args.forward_fn,
@@ -146,6 +150,9 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                                 "lie in [1e5, 1e10] Pa"),
                    help="also constrain the last cycle's von Mises stress (its KS aggregate, an upper "
                         "bound of the peak) to this limit, e.g. 80e6 (not in the paper)")
+    o.add_argument("--stress-window", choices=WINDOWS,
+                   help="the steps the stress constraint covers: last-cycle (default, the periodic "
+                        "response) or run (the start-up from rest included)")
     o.add_argument("--resume", action="store_true",
                    help="continue the optimization checkpointed in --out")
     o.add_argument("--out", metavar="DIR", help="run folder (default results/optimize/case<N>-<problem>)")

@@ -165,7 +165,9 @@ def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None
 
 def problem_record(cfg: Config, problem: Problem, baseline: Baseline) -> dict:
     """The ``checkpoint/problem.json`` of a run (without its tolerance schedule)."""
-    return {"problem": problem.name, "stress_limit_Pa": problem.stress_limit_Pa, "case": cfg.case,
+    return {"problem": problem.name, "stress_limit_Pa": problem.stress_limit_Pa,
+            "stress_window": problem.stress_window if problem.stress_limit_Pa is not None else None,
+            "case": cfg.case,
             "config": config_record(cfg),
             "mass0_kg": baseline.mass_kg, "CT0": baseline.CT, "CP0": baseline.CP}
 
@@ -192,8 +194,12 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
     settings = _run_settings(settings, int(max_iter), ckpt if resume else None, mma_overrides)
     stored_problem = stored_problem_record(ckpt) if resume else None
     if stored_problem is not None:
-        mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "case": case, "config": config_record(cfg)}
+        window = p.stress_window if p.stress_limit_Pa is not None else None
+        mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "stress_window": window, "case": case,
+                "config": config_record(cfg)}
         theirs = {k: stored_problem.get(k) for k in mine}
+        if "stress_window" not in stored_problem:  # a record from before the choice: the last cycle
+            theirs["stress_window"] = "last-cycle" if stored_problem.get("stress_limit_Pa") is not None else None
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")

@@ -264,8 +264,9 @@ class MMAEvaluate:
         if warm and self._pending_key is not None:
             self._load_pending_warm_start()
         extra = {"warm_start": self.warm_start} if warm else {}
-        if p.stress_limit_Pa is not None:  # the aggregate in units of the limit
+        if p.stress_limit_Pa is not None:  # the aggregate in units of the limit, over its window
             extra["stress_scale"] = p.stress_limit_Pa
+            extra["stress_window"] = p.stress_window
         try:
             ev = evaluate(self.cfg, t, case=self.cfg.case, functions=p.functions, **extra)
         except SOLVE_FAILURES as exc:

@@ -50,6 +50,7 @@ from flapshell.config import CASES, Config
 from flapshell.mesh import wing_mesh
 from flapshell.optimize.mma import MMASettings
 from flapshell.optimize.settings import RunSettings
+from flapshell.sensitivity.stress import WINDOWS
 
 #: Matrix-cracking stress of carbon-fibre plain weave quoted in section 6 of the paper (Pa).
 STRESS_LIMIT_PA = 80e6
@@ -112,6 +113,8 @@ class Problem:
     constraints : ``("mass",)`` or ``("mass", "thrust")``, in the order of MMA's ``f_i``, and
         ``"stress"`` last with a stress limit.
     stress_limit_Pa : None, or the limit of the stress aggregate (:func:`with_stress_limit`).
+    stress_window : the steps the aggregate covers, "last-cycle" (the periodic response) or
+        "run" (the start-up from rest included).
     """
 
     name: str
@@ -121,6 +124,7 @@ class Problem:
     constraints: tuple[str, ...]
     description: str
     stress_limit_Pa: float | None = None
+    stress_window: str = "last-cycle"
 
     def bounds_mm(self, case: int) -> tuple[float, float]:
         """``(x_min, x_max)`` in mm for ``case`` (paper Table 2 or 3; max-efficiency: Table 3's,
@@ -150,7 +154,8 @@ class Problem:
         """The problem's name, with its stress limit: ``"max-thrust, stress <= 80 MPa"``."""
         if self.stress_limit_Pa is None:
             return self.name
-        return f"{self.name}, stress <= {self.stress_limit_Pa / 1e6:g} MPa"
+        over = "" if self.stress_window == "last-cycle" else " over the whole run"
+        return f"{self.name}, stress <= {self.stress_limit_Pa / 1e6:g} MPa{over}"
 
 
 PROBLEMS = {
@@ -178,20 +183,24 @@ def get_problem(name: str | Problem) -> Problem:
     return PROBLEMS[name]
 
 
-def with_stress_limit(problem: str | Problem, limit_pa: float | None) -> Problem:
+def with_stress_limit(problem: str | Problem, limit_pa: float | None, window: str = "last-cycle") -> Problem:
     """``problem`` with the constraint ``KS / limit_pa - 1 <= 0`` on the aggregate of the surface
-    von Mises stress over the last cycle (``limit_pa`` None: the problem as it is). The
-    aggregate bounds the peak from above, so a design that meets it meets the limit.
+    von Mises stress over ``window`` (:data:`~flapshell.sensitivity.stress.WINDOWS`: the last
+    cycle, or the whole run with its start-up from rest) (``limit_pa`` None: the problem as
+    it is). The aggregate bounds the peak from above, so a design that meets it meets the limit.
     """
     p = get_problem(problem)
+    if window not in WINDOWS:
+        raise ValueError(f"stress window = {window!r} is not one of {WINDOWS}")
     if limit_pa is None:
         return p
     v = float(limit_pa)
     if not (math.isfinite(v) and 1e5 <= v <= 1e10):
         raise ValueError(f"stress limit = {limit_pa!r} Pa must lie in [1e5, 1e10]")
     base = get_problem(p.name)
+    over = "last cycle" if window == "last-cycle" else "whole run"
     return Problem(base.name, base.equation, base.objective, base.maximize, base.constraints + ("stress",),
-                   f"{base.description}, KS(von Mises, last cycle) <= {v / 1e6:g} MPa", v)
+                   f"{base.description}, KS(von Mises, {over}) <= {v / 1e6:g} MPa", v, window)
 
 
 def check_case(case) -> int:

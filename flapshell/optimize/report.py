@@ -147,7 +147,7 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
             c = {"name": "mass", "expression": "mass / mass0 - 1 <= 0", "value_g": mass * 1e3,
                  "limit_g": baseline.mass_kg * 1e3}
         elif name == "stress":
-            c = {"name": "stress", "expression": "KS(von Mises, last cycle) / limit - 1 <= 0",
+            c = {"name": "stress", "expression": f"KS(von Mises, {p.stress_window}) / limit - 1 <= 0",
                  "value_Pa": (1.0 + g) * p.stress_limit_Pa, "limit_Pa": p.stress_limit_Pa}
         else:
             c = {"name": "thrust", "expression": "1 - CT_ave / CT0 <= 0", "value": float(ct_opt),
@@ -178,6 +178,7 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
     return {
         "problem": p.name, "equation": p.equation, "description": p.description,
         "stress_limit_Pa": p.stress_limit_Pa,
+        "stress_window": p.stress_window if p.stress_limit_Pa is not None else None,
         "case": cfg.case, "n_design_variables": mesh.n_elements, "bounds_mm": [xmin, xmax],
         "units": "mass in kg (both wings); CT_ave, CP_ave, eta last-cycle averages (paper Eq. 27, "
                  "from the verification run); stress in Pa",
@@ -212,8 +213,8 @@ def run_summary(cfg: Config, p: Problem, baseline: Baseline, result: MMAResult, 
                    "below_limit": bool(verified["max_von_mises_Pa"] < limit_pa),
                    "last_cycle_below_limit": bool(vm_last < limit_pa),
                    "constrained": p.stress_limit_Pa is not None,
-                   "note": ("the last cycle's stress aggregate is constrained to the limit; the "
-                            "verification run's last-cycle peak is checked against it. "
+                   "note": (f"the stress aggregate over the {p.stress_window} window is constrained to the "
+                            "limit; the verification run's peaks are checked against it. "
                             if p.stress_limit_Pa is not None else
                             "matrix cracking of carbon-fibre plain weave (paper section 6); "
                             "not a constraint of Eqs. (28)/(29), monitored only. ")

@@ -110,7 +110,7 @@ def check_functions(functions) -> tuple[str, ...]:
 
 
 def forward_run(cfg: Config, thickness=None, *, case: int | None = None, warm_start=None,
-                stress_scale: float | None = None) -> ForwardRun:
+                stress_scale: float | None = None, stress_window: str | None = None) -> ForwardRun:
     """The forward run of ``thickness`` and every function value, without gradients.
 
     The first half of :func:`evaluate`, for callers that ask for the gradients later, or not
@@ -138,7 +138,11 @@ def forward_run(cfg: Config, thickness=None, *, case: int | None = None, warm_st
     hist = coupled_histories(run)
     summary = coefficient_summary({k: hist[k] for k in ("CL", "CT", "CP")}, cfg.time.steps_per_cycle)
     mass, g_mass = mass_and_gradient(cfg, thickness)
-    ks_settings = STRESS_AGGREGATE if stress_scale is None else {**STRESS_AGGREGATE, "scale": float(stress_scale)}
+    ks_settings = dict(STRESS_AGGREGATE)
+    if stress_scale is not None:
+        ks_settings["scale"] = float(stress_scale)
+    if stress_window is not None:
+        ks_settings["window"] = stress_window
     agg, ks_weights, window = stress_aggregate(run, **ks_settings)
     values = {"CT": summary["CT_ave"], "CP": summary["CP_ave"], "CL": summary["CL_ave"], "eta": summary["eta"],
               "mass": mass, "stress": agg.value}
@@ -183,7 +187,7 @@ def design_gradients(fwd: ForwardRun, functions=("CT", "CP", "eta", "mass"), *, 
 
 def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=("CT", "CP", "eta", "mass"),
              progress=None, tol: float = 1e-10, keep_run: bool = False, warm_start=None,
-             stress_scale: float | None = None) -> Evaluation:
+             stress_scale: float | None = None, stress_window: str | None = None) -> Evaluation:
     """Forward run of ``thickness`` and the adjoint gradients of ``functions``.
 
     :func:`forward_run` followed by :func:`design_gradients`.
@@ -200,6 +204,8 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     stress_scale : Pa, the scale of the "stress" aggregate in place of
         ``STRESS_AGGREGATE["scale"]`` (a stress constraint uses its limit, so that the
         aggregate's excess over the peak is a fraction of the limit).
+    stress_window : the steps of the "stress" aggregate in place of ``STRESS_AGGREGATE["window"]``:
+        "last-cycle" or "run" (:data:`~flapshell.sensitivity.stress.WINDOWS`).
     warm_start : optional :class:`~flapshell.coupling.WarmStart` of a nearby design (e.g. the
         previous optimization iterate's ``Evaluation.warm_start``): the forward run's starting
         points (:func:`~flapshell.coupling.simulate_coupled`); the values and gradients are
@@ -212,7 +218,8 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
     """
     setup()
     functions = check_functions(functions)
-    fwd = forward_run(cfg, thickness, case=case, warm_start=warm_start, stress_scale=stress_scale)
+    fwd = forward_run(cfg, thickness, case=case, warm_start=warm_start, stress_scale=stress_scale,
+                      stress_window=stress_window)
     grads, report = design_gradients(fwd, functions, progress=progress, tol=tol)
     return Evaluation(fwd.values, grads, fwd.summary, fwd.forward_time, report.wall_time, report,
                       fwd.run if keep_run else None, fwd.run.warm_start())

@@ -107,13 +107,15 @@ class FakePhysics:
     tolerances: list = field(default_factory=list)  # (newton_tol, coupling_tol) per evaluation
     forward_tolerances: list = field(default_factory=list)
     stress_scales: list = field(default_factory=list)  # the stress_scale of each evaluation
+    stress_windows: list = field(default_factory=list)  # and its stress_window
 
     def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
-                 progress=None, stress_scale=None):
+                 progress=None, stress_scale=None, stress_window=None):
 
         self.calls += 1
         self.requested.append(tuple(functions))
         self.stress_scales.append(stress_scale)
+        self.stress_windows.append(stress_window)
         self.tolerances.append((cfg.solver.newton_tol, cfg.solver.coupling_tol))
         if self.calls == self.interrupt_call:
             raise Interrupted()
@@ -206,11 +208,12 @@ class WarmFakePhysics(FakePhysics):
     delay: float = 0.0
 
     def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
-                 progress=None, warm_start=None, stress_scale=None):
+                 progress=None, warm_start=None, stress_scale=None, stress_window=None):
         self.received.append(None if warm_start is None else warm_start.u.tobytes())
         if self.delay:
             time.sleep(self.delay)
-        ev = super().evaluate(cfg, thickness, case=case, functions=functions, progress=progress)
+        ev = super().evaluate(cfg, thickness, case=case, functions=functions, progress=progress,
+                              stress_scale=stress_scale, stress_window=stress_window)
         if warm_start is not None:
             ct = ev.values["CT"] + 1e-12 * float(np.sum(warm_start.u))
             ev.values.update(CT=ct, eta=ct / ev.values["CP"])

@@ -507,6 +507,7 @@ def test_max_thrust_with_a_stress_limit_reaches_the_constrained_optimum(tmp_path
     assert s["stress_limit_Pa"] == limit and s["stress"]["constrained"]
     assert s["optimum"]["CT_ave"] < ct_cp(CFG, x_free)[0]
     assert set(fp.stress_scales) == {limit}  # the aggregate in units of the limit
+    assert set(fp.stress_windows) == {"last-cycle"}
     with pytest.raises(ValueError, match="stress_limit_Pa"):
         optimize_case(CFG, 1, "max-thrust", tmp_path / "run", max_iter=60, resume=True, evaluate=fp.evaluate,
                       forward=fp.forward)
@@ -579,3 +580,29 @@ def test_max_efficiency_reaches_the_optimum_slsqp_finds(tmp_path, limit):
     assert conv["eta"][-1] == pytest.approx(s["optimum"]["eta"], rel=1e-9)
     with pytest.raises(ValueError, match="has no table in the paper"):
         paper_row("max-efficiency", 1)
+
+
+def test_the_stress_window_reaches_the_evaluator_and_the_records(tmp_path, capsys):
+    """``--stress-window run``: the evaluator aggregates over the whole run, the label, the
+    constraint and problem.json say so, and a resume with the other window is refused before
+    any work; ``--stress-window`` without a limit is refused (exit status 2).
+    """
+    problem = with_stress_limit("max-thrust", 60e6, "run")
+    assert problem.label == "max-thrust, stress <= 60 MPa over the whole run"
+    fp = FakePhysics()
+    out = optimize_case(CFG, 1, problem, tmp_path / "run", max_iter=3, evaluate=fp.evaluate, forward=fp.forward)
+    assert set(fp.stress_windows) == {"run"}
+    s = out.summary
+    assert s["stress_window"] == "run" and s["constraints"][1]["expression"].startswith("KS(von Mises, run)")
+    assert json.loads((tmp_path / "run" / "checkpoint" / "problem.json").read_text())["stress_window"] == "run"
+    with pytest.raises(ValueError, match="stress_window"):
+        optimize_case(CFG, 1, with_stress_limit("max-thrust", 60e6), tmp_path / "run", max_iter=4, resume=True,
+                      evaluate=fp.evaluate, forward=fp.forward)
+    with pytest.raises(ValueError, match="stress window = 'cycle' is not one of"):
+        with_stress_limit("max-thrust", 60e6, "cycle")
+    from flapshell.cli import main
+
+    assert main(["optimize", "--case", "1", "--problem", "max-thrust", "--stress-window", "run",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "--stress-window needs --stress-limit" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -62,3 +62,18 @@ def test_evaluate_differentiates_the_stress_with_the_other_functions(coarse_run)
     agg, g, _ = stress_gradient(coarse_run["run"], **STRESS_AGGREGATE)
     assert ev.values["stress"] == pytest.approx(agg.value, rel=1e-12)
     np.testing.assert_allclose(ev.gradients["stress"], g, rtol=1e-9, atol=1e-9 * np.abs(g).max())
+
+
+def test_evaluate_takes_the_stress_window(coarse_run):
+    """``stress_window="run"``: the aggregate over every step, start-up included, which is the
+    window's own aggregate and bounds the last cycle's from above (the start-up from rest holds
+    the run's peak on this wing).
+    """
+    from flapshell.sensitivity.evaluate import STRESS_AGGREGATE, forward_run
+
+    settings = {k: v for k, v in STRESS_AGGREGATE.items() if k != "window"}
+    fwd = forward_run(coarse_config(), coarse_thickness(), stress_window="run")
+    agg_run = stress_aggregate(coarse_run["run"], window="run", **settings)[0]
+    agg_last = stress_aggregate(coarse_run["run"], window="last-cycle", **settings)[0]
+    assert fwd.values["stress"] == pytest.approx(agg_run.value, rel=1e-12)
+    assert agg_run.value >= agg_last.value and agg_run.peak >= agg_last.peak
