@@ -38,7 +38,7 @@ from flapshell.optimize.checkpoint import iteration_files
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.evaluator import default_evaluate
 from flapshell.optimize.paper_report import paper_checks, run_digest, tables_markdown
-from flapshell.optimize.problems import PAPER_PROBLEMS, PROBLEMS, check_case
+from flapshell.optimize.problems import PAPER_PROBLEMS, PROBLEMS, Problem, check_case
 from flapshell.parallel import Job, Workers, run_jobs
 
 logger = logging.getLogger(__name__)
@@ -203,7 +203,7 @@ def baseline_job(cfg: Config, out: Path, forward=None, progress=None) -> dict:
     return {}
 
 
-def optimize_job(cfg: Config, case: int, problem: str, out: Path, max_iter: int, resume: bool,
+def optimize_job(cfg: Config, case: int, problem: str | Problem, out: Path, max_iter: int, resume: bool,
                  evaluate=None, forward=None, progress=None) -> dict:
     """One optimization of :func:`reproduce` into ``out``: its summary, or a record of its failure.
 

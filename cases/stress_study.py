@@ -1,0 +1,38 @@
+"""Designs that can be built: results/stress (flapshell.optimize.designs.stress_study).
+
+Per case the paper's thrust problem without a stress constraint and with the 80 MPa limit, the
+max-efficiency problem, and for case 2 the thrust problem at 40, 80, 160 and 320 MPa (the
+trade-off figure); tables.md, tradeoff.png, summary.json. At paper size this is 19
+optimizations (hours on one worker per core: run it where there is time, --resume continues
+it); --quick is the coarse pipeline check (minutes).
+
+    .venv/bin/python cases/stress_study.py [--quick] [--out results/stress] [--workers N] [--resume]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from flapshell.optimize.designs import stress_study
+from flapshell.parallel import Workers, available_cores
+from flapshell.runtime import setup
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="coarse mesh, few steps and iterations")
+    ap.add_argument("--max-iter", type=int, help="MMA iterations per run (default as reproduce)")
+    ap.add_argument("--out", default="results/stress", help="output folder")
+    ap.add_argument("--workers", type=int, default=available_cores(), help="pinned local processes")
+    ap.add_argument("--resume", action="store_true", help="continue the runs in --out")
+    args = ap.parse_args()
+    setup()
+    s = stress_study(args.out, quick=args.quick, max_iter=args.max_iter, resume=args.resume,
+                     workers=Workers(args.workers), progress=print)
+    print(Path(args.out, "tables.md").read_text())
+    print(f"{len(s['rows'])} runs in {s['wall_time_s']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,206 @@
+"""Designs that can be built: the thrust problem under stress limits, and the max-efficiency problem.
+
+:func:`stress_study` writes ``results/stress`` (docs/optimize.md, "Designs that can be
+built"): for every case the paper's thrust problem (Eq. 28) without a stress constraint and
+with the 80 MPa matrix-cracking limit the paper quotes, the max-efficiency problem, and for
+one case (2, the partial clamp) the thrust problem at more limits, the trade-off of the best
+thrust gain against the limit. Every run is an :func:`~flapshell.optimize.case.optimize_case`
+folder (its optimum verified by an independent forward run, its KKT residual checked), run as
+independent jobs (:mod:`flapshell.parallel`) after the cases' baselines.
+
+Folder layout (``out_dir``)::
+
+    case{N}/baseline/                     the uniform wing (shared by the case's runs)
+    case{N}/max-thrust/                   Eq. (28), no stress constraint
+    case{N}/max-thrust-stress{L}MPa/      Eq. (28) with KS(von Mises, last cycle) <= L
+    case{N}/max-efficiency/               max eta s.t. mass <= mass0, CT >= CT0
+    tradeoff.png                          thrust gain against the limit (the trade-off case)
+    tables.md, summary.json
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from matplotlib.figure import Figure
+
+from flapshell.config import CASES, Config
+from flapshell.io import atomic_write_bytes, json_bytes, replace_file
+from flapshell.optimize.case import check_resume
+from flapshell.optimize.evaluator import default_evaluate
+from flapshell.optimize.paper_report import run_digest
+from flapshell.optimize.problems import STRESS_LIMIT_PA, Problem, check_case, get_problem, with_stress_limit
+from flapshell.optimize.reproduce import FULL_MAX_ITER, QUICK_MAX_ITER, baseline_job, optimize_job, quick_config
+from flapshell.parallel import Job, Workers, run_jobs
+from flapshell.plots import save_figure
+
+#: the limits (MPa) of the trade-off curve, besides the unconstrained run
+TRADEOFF_LIMITS_MPA = (40.0, 80.0, 160.0, 320.0)
+#: the case of the trade-off curve: the partial clamp, whose thrust optimum is the most stressed
+TRADEOFF_CASE = 2
+
+
+def run_name(problem: Problem) -> str:
+    """The folder name of a run: ``max-thrust``, ``max-thrust-stress80MPa``, ``max-efficiency``."""
+    if problem.stress_limit_Pa is None:
+        return problem.name
+    return f"{problem.name}-stress{problem.stress_limit_Pa / 1e6:g}MPa"
+
+
+def study_runs(cases: Sequence[int], limits_mpa: Sequence[float], tradeoff_case: int) -> list[tuple[int, Problem]]:
+    """The (case, problem) pairs of the study, each once: per case the thrust problem without
+    and with :data:`~flapshell.optimize.problems.STRESS_LIMIT_PA` and the max-efficiency
+    problem; for ``tradeoff_case`` (when among ``cases``) the thrust problem at ``limits_mpa``.
+    """
+    runs: list[tuple[int, Problem]] = []
+    for c in cases:
+        wanted = [get_problem("max-thrust"), with_stress_limit("max-thrust", STRESS_LIMIT_PA),
+                  get_problem("max-efficiency")]
+        if c == tradeoff_case:
+            wanted += [with_stress_limit("max-thrust", v * 1e6) for v in limits_mpa]
+        for p in wanted:
+            if all(not (c == c2 and run_name(p) == run_name(p2)) for c2, p2 in runs):
+                runs.append((c, p))
+    return runs
+
+
+def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None = None, *,
+                 cfg: Config | None = None, cases: Sequence[int] = CASES,
+                 limits_mpa: Sequence[float] = TRADEOFF_LIMITS_MPA, tradeoff_case: int = TRADEOFF_CASE,
+                 evaluate=None, forward=None, resume: bool = False, workers: Workers = Workers(),
+                 progress: Callable[[str], None] | None = None) -> dict:
+    """Run the study of the module docstring into ``out_dir``; the content of ``summary.json``.
+
+    ``quick``: the coarse configuration and iterations of ``reproduce --quick``. ``max_iter``:
+    MMA iterations per run (default that of ``reproduce``). The other parameters as
+    :func:`~flapshell.optimize.reproduce.reproduce`'s. Bad input raises ValueError before any
+    work; a run whose solver fails is recorded and the others go on.
+    """
+    t0 = time.perf_counter()
+    cases = tuple(check_case(c) for c in cases)
+    if not cases:
+        raise ValueError("cases must name at least one of the boundary-condition cases 1-4")
+    limits = [float(v) for v in limits_mpa]
+    if any(not (math.isfinite(v) and 0.1 <= v <= 1e4) for v in limits):
+        raise ValueError(f"limits_mpa = {list(limits_mpa)!r} must be stresses in [0.1, 1e4] MPa")
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1):
+        raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
+    run_cfg = quick_config(Config() if cfg is None else cfg) if quick else (Config() if cfg is None else cfg)
+    n_iter = max_iter if max_iter is not None else (QUICK_MAX_ITER if quick else FULL_MAX_ITER)
+    out = Path(out_dir)
+    plan = study_runs(cases, limits, tradeoff_case)
+    for c, p in plan:  # refuse before any work
+        check_resume(out / f"case{c}" / run_name(p) / "checkpoint", resume)
+    if evaluate is None:
+        evaluate = default_evaluate()
+    out.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda line: None)
+    serial_progress = progress if workers.serial else None
+    bases = run_jobs([Job(f"case{c}/baseline", baseline_job,
+                          (replace(run_cfg, case=c), out / f"case{c}" / "baseline", forward, serial_progress))
+                      for c in cases], workers)
+    runs: dict[str, dict] = {}
+    jobs = []
+    for c, p in plan:
+        key = f"case{c}/{run_name(p)}"
+        failure = bases[f"case{c}/baseline"].get("failed")
+        if failure is not None:
+            runs[key] = {"case": c, "problem": p.name, "failed": f"baseline: {failure}"}
+            continue
+        jobs.append(Job(key, optimize_job, (replace(run_cfg, case=c), c, p, out / f"case{c}" / run_name(p), n_iter,
+                                            resume, evaluate, forward, serial_progress)))
+    runs.update(run_jobs(jobs, workers, done=lambda key, r: say(f"{key}: {'failed' if 'failed' in r else 'done'}")))
+    rows = [_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan]
+    if tradeoff_case in cases:
+        _plot_tradeoff([r for r in rows if r["case"] == tradeoff_case and r["problem"] == "max-thrust"],
+                       out / "tradeoff.png", tradeoff_case)
+    meta = {"quick": quick, "max_iter": n_iter, "cases": list(cases), "limits_MPa": limits,
+            "tradeoff_case": tradeoff_case, "workers": workers.describe(),
+            "mesh": f"{run_cfg.wing.n_span} x {run_cfg.wing.n_chord} panels",
+            "time": f"{run_cfg.time.steps_per_cycle} steps per cycle, {run_cfg.time.n_cycles} cycles",
+            "wall_time_s": time.perf_counter() - t0, "date": datetime.date.today().isoformat()}
+    atomic_write_bytes(out / "tables.md", _tables(rows, meta).encode())
+    summary = {**meta, "rows": rows, "runs": {k: run_digest(s) for k, s in runs.items()},
+               "config": run_cfg.to_dict()}
+    atomic_write_bytes(out / "summary.json", json_bytes(summary))
+    return summary
+
+
+def _row(case: int, p: Problem, s: dict) -> dict:
+    """One row of the table: the run's gains against its baseline and its verified stresses."""
+    row = {"case": case, "problem": p.name, "run": run_name(p),
+           "limit_MPa": None if p.stress_limit_Pa is None else p.stress_limit_Pa / 1e6}
+    if "failed" in s:
+        return {**row, "failed": s["failed"]}
+    rc, st = s["relative_change"], s["stress"]
+    ks = next((c["value_Pa"] for c in s["constraints"] if c["name"] == "stress"), None)
+    return {**row, "CT_gain": rc["CT_ave"], "CP_change": rc["CP_ave"], "eta_change": rc["eta"],
+            "mass_change": rc["mass_kg"], "stress_ks_MPa": None if ks is None else ks / 1e6,
+            "peak_last_cycle_MPa": st["last_cycle_max_von_mises_Pa"] / 1e6,
+            "peak_run_MPa": st["max_von_mises_Pa"] / 1e6,
+            "meets_limit": None if p.stress_limit_Pa is None else bool(st["last_cycle_max_von_mises_Pa"]
+                                                                       <= p.stress_limit_Pa),
+            "converged": s["converged"], "kkt": s["kkt_residual"], "iterations": s["iterations"],
+            "verified": s["verification"]["agrees"]}
+
+
+def _fmt(v, pct: bool = False) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{100 * v:+.1f} %" if pct else f"{v:.3g}"
+
+
+def _tables(rows: list[dict], meta: dict) -> str:
+    """tables.md: one row per run, each beside its case's unconstrained thrust optimum."""
+    head = ["case", "problem", "stress limit (MPa)", "C_T", "C_P", "eta", "mass",
+            "KS (MPa)", "peak, last cycle (MPa)", "peak, run (MPa)", "meets limit", "converged (KKT)",
+            "iterations", "verified"]
+    lines = ["# Designs that can be built: stress limits and maximum efficiency", "",
+             f"flapshell {'QUICK run' if meta['quick'] else 'paper-size run'} ({meta['mesh']}, {meta['time']}, "
+             f"at most {meta['max_iter']} MMA iterations, {meta['date']}). Changes against each case's "
+             "uniform 0.5 mm wing; peaks from the independent verification run of the optimum.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        if "failed" in r:
+            lines.append(f"| {r['case']} | {r['problem']} | {_fmt(r['limit_MPa'])} | failed: {r['failed']} |")
+            continue
+        lines.append("| " + " | ".join([
+            str(r["case"]), r["problem"], _fmt(r["limit_MPa"]), _fmt(r["CT_gain"], True), _fmt(r["CP_change"], True),
+            _fmt(r["eta_change"], True), _fmt(r["mass_change"], True), _fmt(r["stress_ks_MPa"]),
+            _fmt(r["peak_last_cycle_MPa"]), _fmt(r["peak_run_MPa"]), _fmt(r["meets_limit"]),
+            f"{_fmt(r['converged'])} ({r['kkt']:.1e})", str(r["iterations"]), _fmt(r["verified"])]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_tradeoff(rows: list[dict], path: Path, case: int) -> None:
+    """The best thrust gain against the stress limit, the unconstrained optimum as a line."""
+    ok = [r for r in rows if "failed" not in r]
+    limited = sorted((r for r in ok if r["limit_MPa"] is not None), key=lambda r: r["limit_MPa"])
+    free = next((r for r in ok if r["limit_MPa"] is None), None)
+    fig = Figure(figsize=(5.5, 3.6), layout="constrained")
+    ax = fig.subplots()
+    if limited:
+        ax.plot([r["limit_MPa"] for r in limited], [100 * r["CT_gain"] for r in limited], "o-",
+                label="thrust optimum under the limit")
+        for r in limited:
+            if not r["converged"]:
+                ax.annotate("not converged", (r["limit_MPa"], 100 * r["CT_gain"]), fontsize=7)
+    if free is not None:
+        ax.axhline(100 * free["CT_gain"], color="0.4", ls="--",
+                   label=f"no stress constraint (last-cycle peak {free['peak_last_cycle_MPa']:.0f} MPa)")
+    ax.set_xscale("log")
+    ax.set_xlabel("limit on the last cycle's von Mises stress (MPa)")
+    ax.set_ylabel("C_T gain over the uniform wing (%)")
+    ax.set_title(f"Case {case}: thrust against the stress limit")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    tmp = path.with_name(f".{path.name}")
+    save_figure(fig, tmp)
+    replace_file(tmp, path)

@@ -1,0 +1,56 @@
+"""The study of buildable designs (flapshell.optimize.designs) on the fake physics: the runs it
+plans, the table, the trade-off figure, and the thrust lost to tighter stress limits.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from fake_physics import FakePhysics, max_thrust_optimum, stress
+
+from flapshell.optimize.designs import run_name, stress_study, study_runs
+from flapshell.optimize.problems import with_stress_limit
+from flapshell.optimize.reproduce import quick_config
+
+SPLIT_ACROSS_WORKERS = True
+
+
+def test_the_study_plans_each_run_once():
+    runs = study_runs((1, 2), (40.0, 80.0), 2)
+    names = [(c, run_name(p)) for c, p in runs]
+    assert names == [(1, "max-thrust"), (1, "max-thrust-stress80MPa"), (1, "max-efficiency"),
+                     (2, "max-thrust"), (2, "max-thrust-stress80MPa"), (2, "max-efficiency"),
+                     (2, "max-thrust-stress40MPa")]
+    assert run_name(with_stress_limit("max-efficiency", 55e6)) == "max-efficiency-stress55MPa"
+
+
+def test_stress_study_tables_and_tradeoff(tmp_path):
+    """Case 2 on the fake physics, limits between the uniform wing's aggregate (20 MPa) and the
+    unconstrained thrust optimum's: every run finishes and is verified, the constrained optima
+    meet their limits, and the thrust gain grows with the limit up to the unconstrained one.
+    """
+    cfg = quick_config()
+    s_free = stress(cfg, max_thrust_optimum(cfg, 0.3, 2.0))[0] / 1e6
+    limits = (22.0, 0.5 * (22.0 + s_free))
+    fp = FakePhysics()
+    s = stress_study(tmp_path, quick=True, max_iter=40, cases=(2,), limits_mpa=limits,
+                     evaluate=fp.evaluate, forward=fp.forward)
+    rows = {r["run"]: r for r in s["rows"]}
+    assert set(rows) == {"max-thrust", "max-thrust-stress80MPa", "max-efficiency",
+                         "max-thrust-stress22MPa", f"max-thrust-stress{limits[1]:g}MPa"}
+    assert all("failed" not in r and r["verified"] for r in rows.values())
+    gains = [rows[f"max-thrust-stress{v:g}MPa"]["CT_gain"] for v in limits] + [rows["max-thrust"]["CT_gain"]]
+    assert gains[0] < gains[1] < gains[2] and gains[0] > 0
+    for v in limits:
+        assert rows[f"max-thrust-stress{v:g}MPa"]["stress_ks_MPa"] <= v * (1 + 1e-4)
+    assert rows["max-efficiency"]["eta_change"] > 0
+    assert (tmp_path / "tradeoff.png").stat().st_size > 1000
+    text = (tmp_path / "tables.md").read_text()
+    assert text.count("\n| 2 |") == 5 and "QUICK run" in text
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["rows"] == json.loads(json.dumps(s["rows"]))
+    with pytest.raises(ValueError, match="already holds an optimization"):
+        stress_study(tmp_path, quick=True, max_iter=2, cases=(2,), evaluate=fp.evaluate, forward=fp.forward)
+    with pytest.raises(ValueError, match="limits_mpa"):
+        stress_study(tmp_path / "x", limits_mpa=(np.nan,))
+    assert not (tmp_path / "x").exists()
