@@ -196,6 +196,9 @@ def _plot_tradeoff(rows: list[dict], path: Path, case: int) -> None:
         ax.axhline(100 * free["CT_gain"], color="0.4", ls="--",
                    label=f"no stress constraint (last-cycle peak {free['peak_last_cycle_MPa']:.0f} MPa)")
     ax.set_xscale("log")
+    if limited:
+        ax.set_xticks([r["limit_MPa"] for r in limited], [f"{r['limit_MPa']:g}" for r in limited])
+        ax.minorticks_off()
     ax.set_xlabel("limit on the last cycle's von Mises stress (MPa)")
     ax.set_ylabel("C_T gain over the uniform wing (%)")
     ax.set_title(f"Case {case}: thrust against the stress limit")
