@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from flapshell.structure import outputs
-from flapshell.structure.model import ShellMaterial, ShellModel
-from flapshell.structure.plates import rectangle_mesh
+from flapshell.structure import outputs, statics
+from flapshell.structure.model import ShellMaterial, ShellModel, node_dofs
+from flapshell.structure.plates import nodes_where, rectangle_mesh
 
 
 def test_rigid_kinetic_energy_of_spinning_plate():
@@ -75,3 +75,29 @@ def test_von_mises_on_the_optimizer_mesh_against_beam_bending():
     np.testing.assert_allclose(vm[inner, 1], sigma[inner], rtol=0.02)
     root = yc < L / 2
     np.testing.assert_allclose(vm[root], np.column_stack([sigma, sigma])[root], rtol=0.01)
+
+
+def test_membrane_stress_of_a_strip_in_tension_on_the_optimizers_element_size():
+    """A flat strip 100 x 20 mm, 16 x 4 panels (the 6.25 x 5 mm panels of the optimizer's 16 x 8
+    wing), 0.5 mm, root clamped, nu = 0, pulled by 10 N shared along its tip edge (half an
+    edge's share at each of its ends): in the middle half, away from the clamp and the loaded
+    edge (Saint-Venant), the von Mises stress that simulate reports is the uniaxial P / (b h)
+    within 1 % (measured 0.994-1.004), the mid-span displacement P x / (E b h) within 1e-3.
+    """
+    L, b, h, E, P, ny = 0.1, 0.02, 5e-4, 70e9, 10.0, 4
+    nodes, tri = rectangle_mesh(L, b, 16, ny)
+    root, tip = nodes_where(nodes, 0, 0.0), nodes_where(nodes, 0, L)
+    model = ShellModel(nodes, tri, thickness=h, material=ShellMaterial(E, 0.0, 1600.0),
+                       clamped_dofs=node_dofs(root), damping_alpha=0.0)
+    F = np.zeros((model.n_nodes, 6))
+    edge = tip[np.argsort(nodes[tip, 1])]
+    for i, j in zip(edge[:-1], edge[1:], strict=True):
+        F[i, 0] += 0.5 * P / ny
+        F[j, 0] += 0.5 * P / ny
+    d = statics.linear_static(model, F)
+    vm = outputs.von_mises_surfaces(model, d)
+    x = nodes[tri].mean(axis=1)[:, 0]
+    mid = (x > 0.25 * L) & (x < 0.75 * L)
+    np.testing.assert_allclose(vm[mid], P / (b * h), rtol=0.01)
+    half = nodes_where(nodes, 0, 0.5 * L)
+    np.testing.assert_allclose(d[half, 0], P * 0.5 * L / (E * b * h), rtol=1e-3)
