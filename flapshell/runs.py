@@ -133,9 +133,8 @@ def write_rigid_results(out: str | Path, cfg: Config, summary: dict, history: di
         if animate:
             n = cfg.time.steps_per_cycle
             frames = [{"t": hist.t[k], "points": hist.wing_nodes[k].reshape(-1, 3),
-                       "values": np.repeat(hist.delta_p[k].ravel(), 2),  # quad q -> triangles 2q, 2q+1
-                       "wake": (hist.wakes[k].grid(_te_corners(hist.wing_nodes[k], cfg))
-                                if hist.wakes[k].n_rows else None),
+                       "values": _per_triangle(hist.delta_p[k]),
+                       "wake": _wake_grid(hist.wakes[k], hist.wing_nodes[k], cfg),
                        "wake_gamma": hist.wakes[k].strengths} for k in range(len(hist.t) - n, len(hist.t))]
             summary["animation"] = _write_animation(tmp, cfg, frames, history, "pressure", "Rigid wing")
         write_summary(tmp, summary)
@@ -148,9 +147,8 @@ def write_rigid_results(out: str | Path, cfg: Config, summary: dict, history: di
         snaps = []
         for m in marks:
             wake = hist.wakes[m]
-            grid = wake.grid(_te_corners(hist.wing_nodes[m], cfg)) if wake.n_rows else None
             snaps.append({"label": f"t/T = {t_over_T[m]:.2f}", "wing": hist.wing_nodes[m],
-                          "wake": grid, "wake_gamma": wake.strengths})
+                          "wake": _wake_grid(wake, hist.wing_nodes[m], cfg), "wake_gamma": wake.strengths})
         plot_wing_wake(snaps, tmp / "wing_wake.png", title="Rigid wing and wake")
 
 
@@ -244,12 +242,11 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
                 if animate_color == "von-mises":  # the stresses of von_mises_summary, per step
                     colours = von_mises_history(res.model, u_hist[-n:])
                 else:
-                    colours = [np.repeat(s.delta_p.ravel(), 2) for s in last_steps]  # quad q -> triangles 2q, 2q+1
+                    colours = [_per_triangle(s.delta_p) for s in last_steps]
                 frames = []
                 for s, c in zip(last_steps, colours, strict=True):
-                    P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
-                    frames.append({"t": s.t, "points": P.reshape(-1, 3), "values": c,
-                                   "wake": s.wake.grid(_te_corners(P, cfg)) if s.wake.n_rows else None,
+                    P, grid = _step_geometry(mesh, s, cfg)
+                    frames.append({"t": s.t, "points": P.reshape(-1, 3), "values": c, "wake": grid,
                                    "wake_gamma": s.wake.strengths})
                 summary["animation"] = _write_animation(tmp, cfg, frames, hist, animate_color,
                                                         f"Flexible wing, case {res.case}")
@@ -273,19 +270,16 @@ def run_flexible(cfg: Config, out: str | Path | None = None, progress: bool = Fa
             snaps = []
             for m in marks:
                 s = res.steps[m + 1]
-                P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
-                grid = s.wake.grid(_te_corners(P, cfg)) if s.wake.n_rows else None
+                P, grid = _step_geometry(mesh, s, cfg)
                 snaps.append({"label": f"t/T = {tt[m]:.2f}", "wing": P, "wake": grid, "wake_gamma": s.wake.strengths})
             plot_wing_wake(snaps, tmp / "wing_wake.png", title="Flexible wing and wake")
             if vtk:
                 frames = []
                 for s in res.steps[1:]:
-                    P, _, _ = wing_inertial(mesh, s.u, s.v, s.t, cfg)
-                    dp_tri = np.repeat(s.delta_p.ravel(), 2)  # quad q -> triangles 2q, 2q+1
+                    P, grid = _step_geometry(mesh, s, cfg)
                     frames.append({"t": s.t, "wing_points": P.reshape(-1, 3), "triangles": mesh.triangles,
-                                   "thickness": thickness, "pressure": dp_tri,
-                                   "wake_grid": s.wake.grid(_te_corners(P, cfg)) if s.wake.n_rows else None,
-                                   "wake_gamma": s.wake.strengths})
+                                   "thickness": thickness, "pressure": _per_triangle(s.delta_p),
+                                   "wake_grid": grid, "wake_gamma": s.wake.strengths})
                 write_vtk_series(tmp, frames)
     return RunResult(summary=summary, history=hist, aero=None)
 
@@ -316,6 +310,24 @@ def _write_animation(tmp: Path, cfg: Config, frames: list[dict], hist: dict, col
             "shows": f"the last cycle, one frame per time step; wing and mirror wing at true scale, coloured "
                      f"by the {label}; the newest {max(n // 2, 1)} wake rows, coloured by circulation; "
                      "C_T and C_L of the cycle"}
+
+
+def _step_geometry(mesh, step, cfg: Config) -> tuple[np.ndarray, np.ndarray | None]:
+    """The inertial wing nodes (nc+1, ns+1, 3) of a coupled step and its wake grid (None
+    before the first row): what the figures, the animation and the VTK frames draw.
+    """
+    P, _, _ = wing_inertial(mesh, step.u, step.v, step.t, cfg)
+    return P, _wake_grid(step.wake, P, cfg)
+
+
+def _wake_grid(wake, P: np.ndarray, cfg: Config) -> np.ndarray | None:
+    """The corner grid of ``wake`` shed from the wing nodes ``P``, or None when it has no rows."""
+    return wake.grid(_te_corners(P, cfg)) if wake.n_rows else None
+
+
+def _per_triangle(delta_p: np.ndarray) -> np.ndarray:
+    """A per-panel field (nc, ns) as one value per triangle: quad q -> triangles 2q, 2q + 1."""
+    return np.repeat(np.asarray(delta_p).ravel(), 2)
 
 
 def _te_corners(P: np.ndarray, cfg: Config) -> np.ndarray:

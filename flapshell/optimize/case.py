@@ -119,13 +119,19 @@ class CasePlan:
     old_timing: dict | None
 
 
+def checkpoint_started(ckpt: Path) -> bool:
+    """Whether the checkpoint ``ckpt`` holds an optimization: its iterations folder is not
+    empty (finished iterations, or the temporary file of one being written).
+    """
+    return (ckpt / "iterations").is_dir() and any((ckpt / "iterations").iterdir())
+
+
 def check_resume(ckpt: Path, resume: bool) -> None:
     """ValueError unless the checkpoint ``ckpt`` is empty or ``resume`` is asked for. A resume
     reads the run's records (``problem.json``, ``settings.json``), so that a damaged one is a
     :class:`~flapshell.io.DamagedFileError` before any work (of every run of ``reproduce``).
     """
-    has_iterations = (ckpt / "iterations").is_dir() and any((ckpt / "iterations").iterdir())
-    if has_iterations and not resume:
+    if checkpoint_started(ckpt) and not resume:
         raise ValueError(f"out_dir {ckpt.parent} already holds an optimization "
                          f"({ckpt / 'iterations'}); pass resume=True (--resume) or choose another "
                          "out_dir")

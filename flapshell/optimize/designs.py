@@ -24,19 +24,16 @@ import datetime
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import replace
 from pathlib import Path
 
 from matplotlib.figure import Figure
 
 from flapshell.config import CASES, Config
 from flapshell.io import atomic_write_bytes, json_bytes, replace_file
-from flapshell.optimize.case import check_resume
-from flapshell.optimize.evaluator import default_evaluate
 from flapshell.optimize.paper_report import run_digest
-from flapshell.optimize.problems import STRESS_LIMIT_PA, Problem, check_case, get_problem, with_stress_limit
-from flapshell.optimize.reproduce import FULL_MAX_ITER, QUICK_MAX_ITER, baseline_job, optimize_job, quick_config
-from flapshell.parallel import Job, Workers, run_jobs
+from flapshell.optimize.problems import STRESS_LIMIT_PA, Problem, get_problem, with_stress_limit
+from flapshell.optimize.reproduce import run_optimizations, run_settings
+from flapshell.parallel import Workers
 from flapshell.plots import save_figure
 
 #: the limits (MPa) of the trade-off curve, besides the unconstrained run
@@ -57,16 +54,15 @@ def study_runs(cases: Sequence[int], limits_mpa: Sequence[float], tradeoff_case:
     and with :data:`~flapshell.optimize.problems.STRESS_LIMIT_PA` and the max-efficiency
     problem; for ``tradeoff_case`` (when among ``cases``) the thrust problem at ``limits_mpa``.
     """
-    runs: list[tuple[int, Problem]] = []
+    runs: dict[tuple[int, str], Problem] = {}
     for c in cases:
         wanted = [get_problem("max-thrust"), with_stress_limit("max-thrust", STRESS_LIMIT_PA),
                   get_problem("max-efficiency")]
         if c == tradeoff_case:
             wanted += [with_stress_limit("max-thrust", v * 1e6) for v in limits_mpa]
         for p in wanted:
-            if all(not (c == c2 and run_name(p) == run_name(p2)) for c2, p2 in runs):
-                runs.append((c, p))
-    return runs
+            runs.setdefault((c, run_name(p)), p)
+    return [(c, p) for (c, _), p in runs.items()]
 
 
 def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None = None, *,
@@ -82,39 +78,14 @@ def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None 
     work; a run whose solver fails is recorded and the others go on.
     """
     t0 = time.perf_counter()
-    cases = tuple(check_case(c) for c in cases)
-    if not cases:
-        raise ValueError("cases must name at least one of the boundary-condition cases 1-4")
+    cases, run_cfg, n_iter = run_settings(cases, quick, max_iter, cfg)
     limits = [float(v) for v in limits_mpa]
     if any(not (math.isfinite(v) and 0.1 <= v <= 1e4) for v in limits):
         raise ValueError(f"limits_mpa = {list(limits_mpa)!r} must be stresses in [0.1, 1e4] MPa")
-    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1):
-        raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
-    run_cfg = quick_config(Config() if cfg is None else cfg) if quick else (Config() if cfg is None else cfg)
-    n_iter = max_iter if max_iter is not None else (QUICK_MAX_ITER if quick else FULL_MAX_ITER)
     out = Path(out_dir)
     plan = study_runs(cases, limits, tradeoff_case)
-    for c, p in plan:  # refuse before any work
-        check_resume(out / f"case{c}" / run_name(p) / "checkpoint", resume)
-    if evaluate is None:
-        evaluate = default_evaluate()
-    out.mkdir(parents=True, exist_ok=True)
-    say = progress or (lambda line: None)
-    serial_progress = progress if workers.serial else None
-    bases = run_jobs([Job(f"case{c}/baseline", baseline_job,
-                          (replace(run_cfg, case=c), out / f"case{c}" / "baseline", forward, serial_progress))
-                      for c in cases], workers)
-    runs: dict[str, dict] = {}
-    jobs = []
-    for c, p in plan:
-        key = f"case{c}/{run_name(p)}"
-        failure = bases[f"case{c}/baseline"].get("failed")
-        if failure is not None:
-            runs[key] = {"case": c, "problem": p.name, "failed": f"baseline: {failure}"}
-            continue
-        jobs.append(Job(key, optimize_job, (replace(run_cfg, case=c), c, p, out / f"case{c}" / run_name(p), n_iter,
-                                            resume, evaluate, forward, serial_progress)))
-    runs.update(run_jobs(jobs, workers, done=lambda key, r: say(f"{key}: {'failed' if 'failed' in r else 'done'}")))
+    runs = run_optimizations(out, run_cfg, [(c, p, run_name(p)) for c, p in plan], n_iter, resume, evaluate,
+                             forward, workers, progress or (lambda line: None), progress)
     rows = [_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan]
     if tradeoff_case in cases:
         _plot_tradeoff([r for r in rows if r["case"] == tradeoff_case and r["problem"] == "max-thrust"],

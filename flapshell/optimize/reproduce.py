@@ -24,7 +24,7 @@ from __future__ import annotations
 import datetime
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,12 +33,12 @@ from flapshell.io import atomic_write_bytes, json_bytes, read_thickness, replace
 from flapshell.mesh import clamped_nodes, wing_mesh
 from flapshell.optimize import figures
 from flapshell.optimize.baseline import run_baseline
-from flapshell.optimize.case import check_resume, optimize_case
+from flapshell.optimize.case import check_resume, checkpoint_started, optimize_case
 from flapshell.optimize.checkpoint import iteration_files
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.evaluator import default_evaluate
 from flapshell.optimize.paper_report import paper_checks, run_digest, tables_markdown
-from flapshell.optimize.problems import PAPER_PROBLEMS, PROBLEMS, Problem, check_case
+from flapshell.optimize.problems import PAPER_PROBLEMS, PROBLEMS, Problem, check_case, get_problem
 from flapshell.parallel import Job, Workers, run_jobs
 
 logger = logging.getLogger(__name__)
@@ -112,61 +112,16 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
         is recorded and the others still run.
     """
     t_start = time.perf_counter()
-    cases = tuple(check_case(c) for c in cases)
-    if not cases:
-        raise ValueError("cases must name at least one of the boundary-condition cases 1-4")
-    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int)
-                                 or max_iter < 1):
-        raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
-    base_cfg = Config() if cfg is None else cfg
-    run_cfg = quick_config(base_cfg) if quick else base_cfg
-    n_iter = max_iter if max_iter is not None else (QUICK_MAX_ITER if quick else FULL_MAX_ITER)
+    cases, run_cfg, n_iter = run_settings(cases, quick, max_iter, cfg)
     out = Path(out_dir)
-    for c in cases:  # refuse before any work
-        for p in PAPER_PROBLEMS:
-            check_resume(_run_dir(out, c, p) / "checkpoint", resume)
-    if evaluate is None:
-        evaluate = default_evaluate()
-    out.mkdir(parents=True, exist_ok=True)
 
     def say(line: str) -> None:
         logger.info(line)
         if progress is not None:
             progress(line)
 
-    # Two rounds of jobs, each one results folder: the baselines, then the optimizations of
-    # the cases whose baseline ran (each finds its case's baseline folder beside its own).
-    serial_progress = progress if workers.serial else None
-    say(f"reproduce: {len(cases)} baselines and {len(cases) * len(PAPER_PROBLEMS)} optimizations on "
-        f"{workers.describe()}")
-    base_jobs = [Job(f"case{c}/baseline", baseline_job,
-                     (replace(run_cfg, case=c), out / f"case{c}" / "baseline", forward, serial_progress))
-                 for c in cases]
-    bases = run_jobs(base_jobs, workers)
-    runs: dict[str, dict] = {}
-    opt_jobs = []
-    for c in cases:
-        failure = bases[f"case{c}/baseline"].get("failed")
-        if failure is not None:
-            for p in PAPER_PROBLEMS:
-                runs[f"case{c}/{p}"] = {"case": c, "problem": p, "failed": f"baseline: {failure}"}
-            say(f"case {c}: baseline failed: {failure}")
-            continue
-        opt_jobs += [Job(f"case{c}/{p}", optimize_job,
-                         (replace(run_cfg, case=c), c, p, _run_dir(out, c, p), n_iter, resume, evaluate,
-                          forward, serial_progress)) for p in PAPER_PROBLEMS]
-    n_done = 0
-
-    def finished(key: str, record: dict) -> None:
-        nonlocal n_done
-        n_done += 1
-        what = f"failed: {record['failed']}" if "failed" in record else "done"
-        if record.get("resumed_from_iteration"):
-            what += f" (resumed after iteration {record['resumed_from_iteration']})"
-        say(f"[{n_done}/{len(opt_jobs)}] {key.replace('/', ', ')}: {what}")
-
-    runs.update(run_jobs(opt_jobs, workers, done=finished))
-    runs = {f"case{c}/{p}": runs[f"case{c}/{p}"] for c in cases for p in PAPER_PROBLEMS}
+    runs = run_optimizations(out, run_cfg, [(c, p, p) for c in cases for p in PAPER_PROBLEMS], n_iter, resume,
+                             evaluate, forward, workers, say, progress)
     for c in cases:
         _case_figures(out, c, run_cfg, runs)
     wall = time.perf_counter() - t_start
@@ -192,6 +147,71 @@ def reproduce(out_dir: str | Path, quick: bool = False, max_iter: int | None = N
     return summary
 
 
+def run_settings(cases, quick: bool, max_iter: int | None, cfg: Config | None) -> tuple[tuple[int, ...], Config, int]:
+    """The checked cases, the run configuration (``quick``: :func:`quick_config` of ``cfg``) and
+    the MMA iterations per run of a set of optimizations; ValueError naming a bad argument.
+    """
+    cases = tuple(check_case(c) for c in cases)
+    if not cases:
+        raise ValueError("cases must name at least one of the boundary-condition cases 1-4")
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int)
+                                 or max_iter < 1):
+        raise ValueError(f"max_iter = {max_iter!r} must be an integer >= 1")
+    base_cfg = Config() if cfg is None else cfg
+    run_cfg = quick_config(base_cfg) if quick else base_cfg
+    return cases, run_cfg, max_iter if max_iter is not None else (QUICK_MAX_ITER if quick else FULL_MAX_ITER)
+
+
+def run_optimizations(out: Path, cfg: Config, plan: Sequence[tuple[int, str | Problem, str]], max_iter: int,
+                      resume: bool, evaluate, forward, workers: Workers, say: Callable[[str], None],
+                      progress: Callable[[str], None] | None) -> dict[str, dict]:
+    """The optimizations of ``plan`` (case, problem, folder name) as jobs on ``workers``; their
+    summaries or failure records under ``"case{N}/{name}"``, in the order of ``plan``.
+
+    Two rounds of jobs, each one results folder: the baselines of the plan's cases
+    (``out/case{N}/baseline``), then the optimizations of the cases whose baseline ran, into
+    ``out/case{N}/{name}`` (each finds its case's baseline beside its own folder). A folder
+    that already holds an optimization is refused before any work unless ``resume``. ``say``
+    gets one line per finished optimization, ``progress`` (in this process only) every stage.
+    """
+    for c, _, name in plan:
+        check_resume(out / f"case{c}" / name / "checkpoint", resume)
+    if evaluate is None:
+        evaluate = default_evaluate()
+    out.mkdir(parents=True, exist_ok=True)
+    cases = list(dict.fromkeys(c for c, _, _ in plan))
+    serial_progress = progress if workers.serial else None
+    say(f"{len(cases)} baselines and {len(plan)} optimizations on {workers.describe()}")
+    bases = run_jobs([Job(f"case{c}/baseline", baseline_job,
+                          (replace(cfg, case=c), out / f"case{c}" / "baseline", forward, serial_progress))
+                      for c in cases], workers)
+    runs: dict[str, dict] = {}
+    jobs = []
+    for c, p, name in plan:
+        failure = bases[f"case{c}/baseline"].get("failed")
+        if failure is not None:
+            runs[f"case{c}/{name}"] = {"case": c, "problem": get_problem(p).name, "failed": f"baseline: {failure}"}
+            continue
+        jobs.append(Job(f"case{c}/{name}", optimize_job, (replace(cfg, case=c), c, p, out / f"case{c}" / name,
+                                                          max_iter, resume, evaluate, forward, serial_progress)))
+    for c in cases:
+        failure = bases[f"case{c}/baseline"].get("failed")
+        if failure is not None:
+            say(f"case {c}: baseline failed: {failure}")
+    n_done = 0
+
+    def finished(key: str, record: dict) -> None:
+        nonlocal n_done
+        n_done += 1
+        what = f"failed: {record['failed']}" if "failed" in record else "done"
+        if record.get("resumed_from_iteration"):
+            what += f" (resumed after iteration {record['resumed_from_iteration']})"
+        say(f"[{n_done}/{len(jobs)}] {key.replace('/', ', ')}: {what}")
+
+    runs.update(run_jobs(jobs, workers, done=finished))
+    return {f"case{c}/{name}": runs[f"case{c}/{name}"] for c, _, name in plan}
+
+
 def baseline_job(cfg: Config, out: Path, forward=None, progress=None) -> dict:
     """The baseline run of ``cfg``'s case into ``out`` (reused when it is there): ``{}``, or
     ``{"failed": message}`` when the solver failed on the uniform wing.
@@ -213,11 +233,10 @@ def optimize_job(cfg: Config, case: int, problem: str | Problem, out: Path, max_
     attempt of this same job (a lost worker's). ``resumed_from_iteration`` records how many
     iterations it found.
     """
-    iterations = out / "checkpoint" / "iterations"
-    started = iterations.is_dir() and any(iterations.iterdir())  # check_resume's test
     done_before = len(iteration_files(out / "checkpoint"))
     try:
-        res = optimize_case(cfg, case, problem, out, max_iter=max_iter, resume=resume or started,
+        res = optimize_case(cfg, case, problem, out, max_iter=max_iter,
+                            resume=resume or checkpoint_started(out / "checkpoint"),
                             evaluate=evaluate, progress=progress, forward=forward)
     except (OptimizationFailed, RuntimeError) as exc:
         return {"case": case, "problem": problem, "failed": f"{type(exc).__name__}: {exc}",

@@ -210,16 +210,28 @@ def pitch(force_method: str = "pressure", k: float = 0.2, alpha0_deg: float = 1.
         V[..., 2] = -dx * math.cos(al) * al_dot
         return P, V
 
-    dt = T / steps_per_cycle
+    t, f_root = _root_section_loads(motion, force_method, nc, ns, half_span, T / steps_per_cycle,
+                                    steps_per_cycle * n_cycles, shedding_fraction)
+    last = slice(-steps_per_cycle, None)
+    X = first_harmonic(t[last], f_root[last, 2], omega)
+    return {"CL": X, "CL_amp": abs(X)}
+
+
+def _root_section_loads(motion, force_method: str, nc: int, ns: int, half_span: float, dt: float, n: int,
+                        shedding_fraction: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The times (n,) and the force coefficients (n, 3) per unit span, on the chord, of the
+    symmetry-plane section of the unit-chord flat wing moved by ``motion`` in a unit free stream
+    (no free wake rows; ``shedding_fraction`` None sheds a quarter panel behind the trailing
+    edge, a number that fraction of U dt).
+    """
+    chord, U = 1.0, 1.0
     te = QUARTER_PANEL if shedding_fraction is None else shedding_fraction * U * dt / (chord / nc)
     prm = AeroParams(v_inf=np.array([U, 0.0, 0.0]), rho=1.0, core=CORE, n_free=0, force_method=force_method,
                      te_fraction=te)
-    h = march(motion, steps_per_cycle * n_cycles, dt, prm, ns)
+    h = march(motion, n, dt, prm, ns)
     db = half_span / ns
-    cl = 2.0 * h.nodal_forces[:, :, 0, 2].sum(axis=1) / (0.5 * U * U * chord * db)
-    last = slice(-steps_per_cycle, None)
-    X = first_harmonic(h.t[last], cl[last], omega)
-    return {"CL": X, "CL_amp": abs(X)}
+    q = 0.5 * U * U
+    return h.t, 2.0 * h.nodal_forces[:, :, 0, :].sum(axis=1) / (q * chord * db)
 
 
 def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.1, nc: int = 4,
@@ -246,21 +258,14 @@ def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.
         V[..., 2] = h0 * omega * math.cos(omega * t)
         return P, V
 
-    dt = T / steps_per_cycle
-    te = QUARTER_PANEL if shedding_fraction is None else shedding_fraction * U * dt / (chord / nc)
-    prm = AeroParams(v_inf=np.array([U, 0.0, 0.0]), rho=1.0, core=CORE, n_free=0, force_method=force_method,
-                     te_fraction=te)
-    n = steps_per_cycle * n_cycles
-    h = march(motion, n, dt, prm, ns)
-    db = half_span / ns
-    q = 0.5 * U * U
-    f_root = 2.0 * h.nodal_forces[:, :, 0, :].sum(axis=1) / (q * chord * db)  # (n, 3)
-    vz = h0 * omega * np.cos(omega * h.t)
+    t, f_root = _root_section_loads(motion, force_method, nc, ns, half_span, T / steps_per_cycle,
+                                    steps_per_cycle * n_cycles, shedding_fraction)
+    vz = h0 * omega * np.cos(omega * t)
     cp = -f_root[:, 2] * vz / U
     last = slice(-steps_per_cycle, None)
     cl = f_root[last, 2]
     return {"CT": float(-f_root[last, 0].mean()), "CP": float(cp[last].mean()),
-            "CL_amp": float(0.5 * (cl.max() - cl.min())), "CL": first_harmonic(h.t[last], cl, omega)}
+            "CL_amp": float(0.5 * (cl.max() - cl.min())), "CL": first_harmonic(t[last], cl, omega)}
 
 
 def mirror_equivalence(force_method: str = "kutta-joukowski", n_free: int = 3) -> dict[str, float]:
