@@ -146,8 +146,10 @@ def stored_problem_record(ckpt: Path) -> dict | None:
     """
     if not (ckpt / "problem.json").is_file() and not iteration_files(ckpt):
         return None
-    return read_json(ckpt / "problem.json", ("problem", "case", "config", "mass0_kg", "CT0", "CP0"),
-                     RECORD_REMEDY)
+    rec = read_json(ckpt / "problem.json", ("problem", "case", "config", "mass0_kg", "CT0", "CP0"), RECORD_REMEDY)
+    if "stress_window" not in rec:  # a record from before the choice: the last cycle
+        rec["stress_window"] = "last-cycle" if rec.get("stress_limit_Pa") is not None else None
+    return rec
 
 
 def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None,
@@ -204,8 +206,6 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
         mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "stress_window": window, "case": case,
                 "config": config_record(cfg)}
         theirs = {k: stored_problem.get(k) for k in mine}
-        if "stress_window" not in stored_problem:  # a record from before the choice: the last cycle
-            theirs["stress_window"] = "last-cycle" if stored_problem.get("stress_limit_Pa") is not None else None
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
@@ -246,10 +246,13 @@ def _record_problem(plan: CasePlan, baseline: Baseline, say) -> None:
     """Check a resume's baseline against the stored one and write ``checkpoint/problem.json``."""
     rec = problem_record(plan.cfg, plan.problem, baseline)
     stored = plan.stored_problem
-    if stored is not None and {k: v for k, v in stored.items()
-                               if k != "gradient_solver_tolerances"} != json_roundtrip(rec):
-        raise ValueError(f"resume: the baseline (mass0, CT0, CP0) differs from the one stored in "
-                         f"{plan.ckpt / 'problem.json'}")
+    if stored is not None:
+        mine = json_roundtrip(rec)
+        diff = sorted(k for k in (set(mine) | set(stored)) - {"gradient_solver_tolerances"}
+                      if stored.get(k) != mine.get(k))
+        if diff:
+            raise ValueError(f"resume: {', '.join(diff)} of the baseline differ(s) from the one stored in "
+                             f"{plan.ckpt / 'problem.json'}")
     stored_schedule = (stored or {}).get("gradient_solver_tolerances")
     before = stored_schedule[-1] if stored_schedule else plan.schedule[0]  # the config's
     tols = plan.schedule[-1]

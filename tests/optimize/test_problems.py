@@ -606,3 +606,26 @@ def test_the_stress_window_reaches_the_evaluator_and_the_records(tmp_path, capsy
                  "--out", str(tmp_path / "x")]) == 2
     assert "--stress-window needs --stress-limit" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_stress_run_recorded_without_its_window_resumes_as_last_cycle(tmp_path):
+    """A checkpoint whose problem.json has no ``stress_window`` (written before the choice
+    existed) is a last-cycle run: it resumes with the default window, and the resumed run
+    equals one that was never interrupted.
+    """
+    problem = with_stress_limit("max-thrust", 60e6)
+    ref = optimize_case(CFG, 1, problem, tmp_path / "ref", max_iter=4, evaluate=FakePhysics().evaluate,
+                        forward=FakePhysics().forward)
+    fp = FakePhysics()
+    optimize_case(CFG, 1, problem, tmp_path / "run", max_iter=2, evaluate=fp.evaluate, forward=fp.forward)
+    path = tmp_path / "run" / "checkpoint" / "problem.json"
+    rec = json.loads(path.read_text())
+    del rec["stress_window"]
+    path.write_text(json.dumps(rec))
+    out = optimize_case(CFG, 1, problem, tmp_path / "run", max_iter=4, resume=True, evaluate=fp.evaluate,
+                        forward=fp.forward)
+    np.testing.assert_array_equal(out.thickness_m, ref.thickness_m)
+    assert json.loads(path.read_text())["stress_window"] == "last-cycle"
+    with pytest.raises(ValueError, match="stress_window"):  # the other window is still refused
+        optimize_case(CFG, 1, with_stress_limit("max-thrust", 60e6, "run"), tmp_path / "run", max_iter=5,
+                      resume=True, evaluate=fp.evaluate, forward=fp.forward)
