@@ -131,7 +131,7 @@ class FlapshellComponent(om.ExplicitComponent):
     Options
     -------
     cfg : :class:`~flapshell.config.Config`, the run (mesh, case, kinematics, solver
-        tolerances); ``aero.force_method`` must be "pressure" (the adjoint's load model).
+        tolerances, force method).
     outputs : the outputs to provide, names of ``OUTPUTS`` (default all five).
     adjoint_tol : relative tolerance of the adjoint's per-step linear solves, in
         ``ADJOINT_TOL_RANGE`` (default 1e-10, :func:`~flapshell.sensitivity.evaluate`'s).

@@ -173,9 +173,6 @@ def test_bad_options_and_thickness_are_named_before_any_run(tmp_path, monkeypatc
         FlapshellComponent(stress_scale=-1.0)
     with pytest.raises(ConfigError, match="cache_size"):
         FlapshellComponent(cache_size=0)
-    prob, _ = make_problem(tmp_path, cfg=coarse_config(aero={"force_method": "kutta-joukowski"}))
-    with pytest.raises(ConfigError, match="aero.force_method = 'kutta-joukowski'.*'pressure'"):
-        prob.setup()
     prob, _ = make_problem(tmp_path, initial_thickness=np.full(15, 5e-4))
     with pytest.raises(ConfigError, match=r"initial_thickness has shape \(15,\); it must have shape \(16,\)"):
         prob.setup()

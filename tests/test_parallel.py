@@ -118,7 +118,6 @@ def test_sweep_refuses_bad_settings_before_any_work(tmp_path, capsys):
         (["--set", "wing.n_span=4,4"], "--set wing.n_span: a value is given twice"),
         (["--set", "flow.velocity=4", "--set", "flow.velocity=5"], "each key may be swept once"),
         (["--set", "velocity"], "--set takes KEY=V1,V2"),
-        (["--set", "aero.force_method=kutta-joukowski", "--gradient"], "force_method"),
         (["--set", "flow.velocity=4", "--scheduler", "nowhere"], "--scheduler must be 'local'"),
         (["--set", "flow.velocity=4", "--workers", "0"], "--workers must be >= 1"),
     ]

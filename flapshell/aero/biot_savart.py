@@ -203,15 +203,48 @@ def _segment_ends(a, b, s, img):
     return b[s, 0], -b[s, 1], b[s, 2], a[s, 0], -a[s, 1], a[s, 2]
 
 
+@nb.njit(inline="always")
+def _most_skips(skip_ptr):
+    """The most points that leave out one segment (the size of a kernel's ``held`` buffer)."""
+    most = 0
+    for s in range(skip_ptr.shape[0] - 1):
+        most = max(most, skip_ptr[s + 1] - skip_ptr[s])
+    return most
+
+
+@nb.njit(inline="always")
+def _hold(skip_ptr, skip_pts, s, i0, m, v, w, held):
+    """Keep the rows 0-2 of ``v`` and ``w`` of the block's points that leave out segment s."""
+    for q in range(skip_ptr[s + 1] - skip_ptr[s]):
+        j = skip_pts[skip_ptr[s] + q] - i0
+        if 0 <= j < m:
+            for k in range(3):
+                held[k, q] = v[k, j]
+                held[3 + k, q] = w[k, j]
+
+
+@nb.njit(inline="always")
+def _give_back(skip_ptr, skip_pts, s, i0, m, v, w, held):
+    """Put back what :func:`_hold` kept: those points' sums without segment s."""
+    for q in range(skip_ptr[s + 1] - skip_ptr[s]):
+        j = skip_pts[skip_ptr[s] + q] - i0
+        if 0 <= j < m:
+            for k in range(3):
+                v[k, j] = held[k, q]
+                w[k, j] = held[3 + k, q]
+
+
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, out, out_subset):
+def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, skip_ptr, skip_pts, out, out_subset):
     # Points are split into n_chunks contiguous blocks, one prange iteration each; a block
     # holds its points and its velocity sums transposed (component-major, contiguous over
     # points) and adds each segment to all of them in a vectorized inner loop. The image is a
     # second pass over the block (start m(b), end m(a)). The segments flagged in ``subset``
     # are also summed into out_subset, in the same pass. The sums are explicit fused
     # multiply-adds (_fma), so that both loops, and a call for the subset alone, give the same
-    # bits (left to fast-math, the contraction depends on the loop).
+    # bits (left to fast-math, the contraction depends on the loop). The points that leave
+    # segment s out (skip_pts[skip_ptr[s]:skip_ptr[s + 1]], _skip_lists) get their sums back
+    # after its pass: exactly the sums without it, and no test in the vectorized loop.
     n_p = points.shape[0]
     n_s = a.shape[0]
     n_img = 2 if mirror else 1
@@ -221,6 +254,10 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, out,
         x = np.empty((3, m))  # points of the block
         v = np.zeros((3, m))  # 4 pi times their velocity
         w = np.zeros((3, m))  # 4 pi times the velocity of the subset
+        n_held = 1
+        if skip_ptr is not None:  # (None: the branches below are compiled out)
+            n_held = max(1, _most_skips(skip_ptr))
+        held = np.empty((6, n_held))
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -230,6 +267,8 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, out,
                 continue
             for img in range(n_img):
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
+                if skip_ptr is not None and img == 0:
+                    _hold(skip_ptr, skip_pts, s, i0, m, v, w, held)
                 if subset[s]:
                     for j in range(m):
                         ux, uy, uz = _pair(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
@@ -245,6 +284,8 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, out,
                         v[0, j] = _fma(g, ux, v[0, j])
                         v[1, j] = _fma(g, uy, v[1, j])
                         v[2, j] = _fma(g, uz, v[2, j])
+                if skip_ptr is not None and img == 0:
+                    _give_back(skip_ptr, skip_pts, s, i0, m, v, w, held)
         for j in range(m):
             for k in range(3):
                 out[i0 + j, k] = v[k, j] / FOUR_PI
@@ -293,7 +334,7 @@ def _as_points(x, name: str) -> np.ndarray:
     return x
 
 
-def segment_velocities(points, a, b, gamma, core: float, mirror: bool = False) -> np.ndarray:
+def segment_velocities(points, a, b, gamma, core: float, mirror: bool = False, skip=None) -> np.ndarray:
     """Velocity (n_points, 3) m/s induced at ``points`` by segments a -> b of strength ``gamma``.
 
     Parameters
@@ -303,12 +344,33 @@ def segment_velocities(points, a, b, gamma, core: float, mirror: bool = False) -
     gamma : (n_seg,) m^2/s, circulation (right-handed about a -> b)
     core : m, core radius (>= 0)
     mirror : include the image segments about the X-Z plane
+    skip : None, or (n_points,) int: point i leaves out segment skip[i] (its image stays), -1
+        for none. A point on a segment's axis gets zero velocity from it in exact arithmetic,
+        but in floating point its distance from the axis is round-off that the core
+        amplifies by 1/eps^2; the Kutta-Joukowski loads, evaluated at the segments' own
+        midpoints, skip the segment itself.
     """
-    return segment_velocities_and_subset(points, a, b, gamma, None, core, mirror)[0]
+    return segment_velocities_and_subset(points, a, b, gamma, None, core, mirror, skip)[0]
+
+
+def _skip_lists(skip, n_points: int, n_seg: int) -> tuple[np.ndarray, np.ndarray]:
+    """``skip`` as the kernels' lists: for each segment s, the points that leave it out are
+    ``pts[ptr[s]:ptr[s + 1]]`` (ptr (n_seg+1,), pts int64). None for None: the kernels are
+    then compiled without the skipping code, the same loops as without the option.
+    """
+    if skip is None:
+        return None, None
+    skip = _as_shape(skip, (n_points,), "skip", np.int64)
+    if np.any((skip < -1) | (skip >= n_seg)):
+        raise ValueError(f"skip must hold segment indices in [0, {n_seg}) or -1")
+    pts = np.flatnonzero(skip >= 0)
+    pts = pts[np.argsort(skip[pts], kind="stable")]
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(skip[pts], minlength=n_seg))]).astype(np.int64)
+    return ptr, pts.astype(np.int64)
 
 
 def segment_velocities_and_subset(points, a, b, gamma, subset, core: float,
-                                  mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                                  mirror: bool = False, skip=None) -> tuple[np.ndarray, np.ndarray]:
     """Velocities (n_points, 3) m/s induced at ``points`` by all segments and by a subset of
     them, in one pass over the point-segment pairs.
 
@@ -316,6 +378,7 @@ def segment_velocities_and_subset(points, a, b, gamma, subset, core: float,
     ``subset[s]`` true (a boolean (n_seg,) mask, or None for none) in the same order, so it
     equals :func:`segment_velocities` of those segments bit for bit. The pressure method
     needs both at the collocation points: the whole wake and its streamwise segments.
+    ``skip`` as in :func:`segment_velocities`.
     """
     points = _as_points(points, "points")
     a, b = _as_points(a, "a"), _as_points(b, "b")
@@ -327,7 +390,8 @@ def segment_velocities_and_subset(points, a, b, gamma, subset, core: float,
     if n_s and points.shape[0]:
         # one block of points per thread; one block for tiny sums (not worth the thread count query)
         n_chunks = _n_chunks(points.shape[0]) if points.shape[0] * n_s >= 4096 else 1
-        _velocities_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), n_chunks, flags, out, out_subset)
+        _velocities_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), n_chunks, flags,
+                           *_skip_lists(skip, points.shape[0], n_s), out, out_subset)
     return out, out_subset
 
 
@@ -430,11 +494,11 @@ def _pair_jvp(px, py, pz, ax, ay, az, bx, by, bz, dpx, dpy, dpz, dax, day, daz, 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_dot, eps2, mirror,
-                           n_chunks, out, out_dot):
+                           n_chunks, skip_ptr, skip_pts, out, out_dot):
     # The block structure of _velocities_kernel: a block of points and their tangents held
     # transposed, each segment (and then its image, whose tangents are chained through
     # m = diag(1, -1, 1) like its end points) added to all of them in a vectorized loop
-    # (explicit fused multiply-adds).
+    # (explicit fused multiply-adds). Skipped pairs as in _velocities_kernel.
     n_p = points.shape[0]
     n_s = a.shape[0]
     n_img = 2 if mirror else 1
@@ -443,6 +507,11 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
         m = ((c + 1) * n_p) // n_chunks - i0
         x = np.empty((6, m))  # points and their tangents
         acc = np.zeros((6, m))  # 4 pi times the velocity (rows 0-2) and its tangent (3-5)
+        n_held = 1
+        if skip_ptr is not None:  # (None: the branches below are compiled out)
+            n_held = max(1, _most_skips(skip_ptr))
+        held = np.empty((6, n_held))
+        tangent = acc[3:]
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -453,6 +522,8 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
             for img in range(n_img):
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 dax, day, daz, dbx, dby, dbz = _segment_ends(a_dot, b_dot, s, img)
+                if skip_ptr is not None and img == 0:
+                    _hold(skip_ptr, skip_pts, s, i0, m, acc, tangent, held)
                 for j in range(m):
                     ux, uy, uz, wx, wy, wz = _pair_jvp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
                                                        x[3, j], x[4, j], x[5, j], dax, day, daz, dbx, dby, dbz,
@@ -463,6 +534,8 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
                     acc[3, j] = _fma(gd, ux, _fma(g, wx, acc[3, j]))
                     acc[4, j] = _fma(gd, uy, _fma(g, wy, acc[4, j]))
                     acc[5, j] = _fma(gd, uz, _fma(g, wz, acc[5, j]))
+                if skip_ptr is not None and img == 0:
+                    _give_back(skip_ptr, skip_pts, s, i0, m, acc, tangent, held)
         for j in range(m):
             for k in range(3):
                 out[i0 + j, k] = acc[k, j] / FOUR_PI
@@ -500,7 +573,8 @@ def _row_sums(acc, m):
 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
-def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, points_bar, seg_bar):
+def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, skip_ptr, skip_pts,
+                                points_bar, seg_bar):
     # Points are split into n_chunks contiguous blocks, one prange iteration each: a block owns
     # its rows of points_bar and its own slice seg_bar[chunk] (n_seg, 7: a_bar, b_bar,
     # gamma_bar) of the segment cotangents, which the caller sums over blocks. No shared writes.
@@ -510,6 +584,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
     # k velocity fields over subsets ("sets") of one segment list:
     # v_k(p) = sum_{s in set k} gamma_s u(p, a_s, b_s), cotangents v_bar[k]. The pair (p, s) gets
     # the cotangent w = sum_k member[k, s] v_bar[k, p]: one pass over the union of the sets.
+    # A point that leaves out segment s (not its image) has w = 0 in the segment's first pass.
     n_p = points.shape[0]
     n_s = a.shape[0]
     n_k = v_bar.shape[0]
@@ -522,6 +597,12 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
         w = np.empty((3, m))
         q = np.zeros((3, m))
         acc = np.empty((7, m))  # per-point terms of the segment's sums (see below)
+        n_held = 1
+        if skip_ptr is not None:  # (None: the branches below are compiled out)
+            n_held = max(1, _most_skips(skip_ptr))
+        held = np.empty((6, n_held))
+        zeros = np.zeros_like(held)
+        nothing = np.zeros((3, m))
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -545,6 +626,12 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
             for img in range(n_img):
                 sy = 1.0 - 2.0 * img
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
+                if skip_ptr is not None:
+                    if img == 0:  # the skipping points' w set aside (0 in this pass)
+                        _hold(skip_ptr, skip_pts, s, i0, m, w, nothing, held)
+                        _give_back(skip_ptr, skip_pts, s, i0, m, w, nothing, zeros)
+                    else:
+                        _give_back(skip_ptr, skip_pts, s, i0, m, w, nothing, held)
                 # The loop over points stores each point's terms, summed after it (_row_sums):
                 # sums inside it would need ``reassoc`` to vectorize.
                 for j in range(m):
@@ -739,7 +826,7 @@ def _as_shape(x, shape: tuple[int, ...], name: str, dtype=np.float64) -> np.ndar
 
 
 def segment_velocities_jvp(points, a, b, gamma, core: float, mirror: bool,
-                           points_dot, a_dot, b_dot, gamma_dot) -> tuple[np.ndarray, np.ndarray]:
+                           points_dot, a_dot, b_dot, gamma_dot, skip=None) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and its directional derivative (forward mode) of :func:`segment_velocities`.
 
     Exact Jacobian-vector product ``v_dot = dv/dp points_dot + dv/da a_dot + dv/db b_dot
@@ -755,6 +842,7 @@ def segment_velocities_jvp(points, a, b, gamma, core: float, mirror: bool,
     core : m, core radius (>= 0)
     mirror : include the image segments about the X-Z plane
     points_dot : (n_points, 3), a_dot, b_dot : (n_seg, 3), gamma_dot : (n_seg,) tangents
+    skip : as in :func:`segment_velocities`
 
     Returns
     -------
@@ -772,12 +860,13 @@ def segment_velocities_jvp(points, a, b, gamma, core: float, mirror: bool,
     out_dot = np.zeros_like(points)
     if n_s and n_p:
         _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_dot,
-                               float(core) ** 2, bool(mirror), _n_chunks(n_p), out, out_dot)
+                               float(core) ** 2, bool(mirror), _n_chunks(n_p), *_skip_lists(skip, n_p, n_s), out,
+                               out_dot)
     return out, out_dot
 
 
 def segment_velocities_vjp(points, a, b, gamma, core: float, mirror: bool,
-                           v_bar) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                           v_bar, skip=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Transpose-Jacobian product (reverse mode) of :func:`segment_velocities`.
 
     With ``v_i = sum_s gamma_s / (4 pi) u(p_i, a_s, b_s)`` (plus the image u(p_i, m b_s,
@@ -804,6 +893,7 @@ def segment_velocities_vjp(points, a, b, gamma, core: float, mirror: bool,
     core : m, core radius (>= 0)
     mirror : include the image segments about the X-Z plane
     v_bar : (n_points, 3) cotangent of the velocity
+    skip : as in :func:`segment_velocities`
 
     Returns
     -------
@@ -816,10 +906,10 @@ def segment_velocities_vjp(points, a, b, gamma, core: float, mirror: bool,
     n_p, n_s = points.shape[0], a.shape[0]
     gamma = _as_shape(gamma, (n_s,), "gamma")
     v_bar = _as_shape(v_bar, (n_p, 3), "v_bar")
-    return segment_velocities_vjp_sets(points, a, b, gamma, core, mirror, v_bar[None], np.ones((1, n_s)))
+    return segment_velocities_vjp_sets(points, a, b, gamma, core, mirror, v_bar[None], np.ones((1, n_s)), skip)
 
 
-def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, v_bar, member
+def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, v_bar, member, skip=None
                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Reverse-mode product of k velocity fields induced by subsets of one segment list.
 
@@ -827,8 +917,8 @@ def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, 
     any) weight of segment s in set k, cotangents ``v_bar[k]``: the sum over k of
     :func:`segment_velocities_vjp` of each set, in one pass over the segments (the pair
     cotangent is ``sum_k member[k, s] v_bar[k, p]``). Shapes: points (n_points, 3), a, b
-    (n_seg, 3), gamma (n_seg,), v_bar (k, n_points, 3), member (k, n_seg). Returns as
-    :func:`segment_velocities_vjp`.
+    (n_seg, 3), gamma (n_seg,), v_bar (k, n_points, 3), member (k, n_seg); ``skip`` as in
+    :func:`segment_velocities` (for every set). Returns as :func:`segment_velocities_vjp`.
     """
     points = _as_points(points, "points")
     a, b = _as_points(a, "a"), _as_points(b, "b")
@@ -844,7 +934,7 @@ def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, 
     n_chunks = _reduction_chunks(n_p)
     seg_bar = np.zeros((n_chunks, n_s, 7))
     _velocities_vjp_sets_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), v_bar, member, n_chunks,
-                                points_bar, seg_bar)
+                                *_skip_lists(skip, n_p, n_s), points_bar, seg_bar)
     seg = seg_bar.sum(axis=0)
     return points_bar, np.ascontiguousarray(seg[:, 0:3]), np.ascontiguousarray(seg[:, 3:6]), seg[:, 6].copy()
 

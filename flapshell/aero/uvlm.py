@@ -184,14 +184,15 @@ def solve_circulation(P: np.ndarray, V: np.ndarray, wake: Wake, params: AeroPara
 
 
 # ----------------------------------------------------------------- transposed transfer maps
-def _corners_transpose(F_R: np.ndarray, te_fraction: float) -> np.ndarray:
-    """Transpose of :func:`ring_corners`: forces at ring corners -> forces at panel nodes."""
-    F = np.zeros_like(F_R)
-    F[:-1] += 0.75 * F_R[:-1]
-    F[1:] += 0.25 * F_R[:-1]
-    F[-1] += (1.0 + te_fraction) * F_R[-1]
-    F[-2] += -te_fraction * F_R[-1]
-    return F
+def _corners_transpose(F_R, te_fraction: float):
+    """Transpose of :func:`ring_corners`: forces at ring corners -> forces at panel nodes.
+    NumPy or JAX (each node's terms are added in one fixed order).
+    """
+    inner = F_R[:-1]
+    last = F_R[-1][None]
+    return (pad_zeros(0.75 * inner, 0, 1, 0, 0) + pad_zeros(0.25 * inner, 1, 0, 0, 0)
+            + pad_zeros((1.0 + te_fraction) * last, inner.shape[0], 0, 0, 0)
+            + pad_zeros(-te_fraction * last, inner.shape[0] - 1, 1, 0, 0))
 
 
 def _centres_transpose(F_c):
@@ -201,17 +202,15 @@ def _centres_transpose(F_c):
             + pad_zeros(q, 0, 1, 1, 0) + pad_zeros(q, 1, 0, 1, 0))
 
 
-def _segment_midpoint_transpose(F_seg: np.ndarray, nc: int, ns: int) -> np.ndarray:
-    """Transpose of segment-midpoint interpolation on the ring-corner grid (nc+1, ns+1)."""
+def _segment_midpoint_transpose(F_seg, nc: int, ns: int):
+    """Transpose of segment-midpoint interpolation on the ring-corner grid (nc+1, ns+1).
+    NumPy or JAX.
+    """
     n_sp = n_spanwise_segments(nc, ns)
     Fs = 0.5 * F_seg[:n_sp].reshape(nc + 1, ns, 3)
     Fc = 0.5 * F_seg[n_sp:].reshape(nc, ns + 1, 3)
-    F = np.zeros((nc + 1, ns + 1, 3))
-    F[:, :-1] += Fs
-    F[:, 1:] += Fs
-    F[:-1, :] += Fc
-    F[1:, :] += Fc
-    return F
+    return (pad_zeros(Fs, 0, 0, 0, 1) + pad_zeros(Fs, 0, 0, 1, 0)
+            + pad_zeros(Fc, 0, 1, 0, 0) + pad_zeros(Fc, 1, 0, 0, 0))
 
 
 def pressure_jump(sol: Solution, gamma_prev: np.ndarray, dt: float, rho: float) -> np.ndarray:
@@ -259,6 +258,36 @@ def pressure_method_loads(geom: PanelGeometry, gamma, gamma_prev, v_kin, v_wake,
     return _centres_transpose(lift + drag), dp
 
 
+def kutta_joukowski_loads(geom: PanelGeometry, gamma, gamma_prev, V, v_ind, v_inf, dt: float, rho: float,
+                          te_fraction: float):
+    """Nodal forces (nc+1, ns+1, 3) N of the Kutta-Joukowski method.
+
+    The local part of :func:`aero_loads` ("kutta-joukowski"), given ``v_ind`` (n_seg, 3), the
+    velocity induced by the wing and the wake at the midpoints of the wing's ring segments
+    (:func:`~flapshell.aero.lattice.lattice_segments` order), each without the segment's
+    own contribution (zero on its axis); ``V`` (nc+1, ns+1, 3) the node
+    velocities. The trailing-edge closing segments coincide with the leading segments of the
+    newest wake rings and carry the vorticity being shed: like the wake, they are force-free.
+    (Counting them with their net strength lags the circulatory lift by one step; the plunge
+    verification against Theodorsen/Garrick shows the difference.) NumPy or JAX (the
+    sensitivity code differentiates this function).
+    """
+    xp = array_namespace(gamma, V, v_ind, geom.normals)
+    nc, ns = gamma.shape
+    a, b = lattice_segments(geom.corners)
+    n_sp = n_spanwise_segments(nc, ns)
+    bound = np.ones(a.shape[0])
+    bound[n_sp - ns:n_sp] = 0.0
+    g_seg = segment_strengths(gamma) * bound
+    sa_v, sb_v = lattice_segments(ring_corners(V, te_fraction))
+    v_loc = v_inf[None, :] - 0.5 * (sa_v + sb_v) + v_ind
+    F_seg = rho * g_seg[:, None] * xp.cross(v_loc, b - a)
+    gdot = (gamma - gamma_prev) / dt
+    F_unst = (rho * gdot * geom.areas)[..., None] * geom.normals
+    return (_corners_transpose(_segment_midpoint_transpose(F_seg, nc, ns), te_fraction)
+            + _centres_transpose(F_unst))
+
+
 def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, params: AeroParams) -> Loads:
     """Loads of one step by the configured force method.
 
@@ -271,7 +300,8 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
 
     "kutta-joukowski": F = rho Gamma_s (V_loc x dl) on every bound segment with the local
     velocity (free stream - surface + induced by everything), plus rho dGamma/dt dS n on
-    each panel. The trailing-edge closing segments are shed vorticity and carry no force.
+    each panel (:func:`kutta_joukowski_loads`). The trailing-edge closing segments are shed
+    vorticity and carry no force.
     """
     geom = sol.geometry
     nc, ns = geom.shape
@@ -286,31 +316,15 @@ def aero_loads(sol: Solution, gamma_prev: np.ndarray, V: np.ndarray, dt: float, 
                                             w.reshape(nc, ns, 3) + sol.w_wake, dt, rho)
     elif params.force_method == "kutta-joukowski":
         a, b = lattice_segments(geom.corners)
-        n_sp = n_spanwise_segments(nc, ns)
-        g_wing = segment_strengths(sol.gamma)
-        mid = 0.5 * (a + b)
         wa, wb = lattice_segments(sol.wake_grid)
-        g_wake = segment_strengths(sol.wake_strengths)
-        v_ind = segment_velocities(
-            mid, np.concatenate([a, wa]), np.concatenate([b, wb]), np.concatenate([g_wing, g_wake]),
-            params.core, params.mirror,
+        v_ind = segment_velocities(  # each midpoint without its own segment (biot_savart: skip)
+            0.5 * (a + b), np.concatenate([a, wa]), np.concatenate([b, wb]),
+            np.concatenate([segment_strengths(sol.gamma), segment_strengths(sol.wake_strengths)]),
+            params.core, params.mirror, skip=np.arange(a.shape[0]),
         )
-        # The trailing-edge closing segments coincide with the leading segments of the newest
-        # wake rings and carry the vorticity being shed: like the wake, they are force-free.
-        # (Counting them with their net strength lags the circulatory lift by one step; the
-        # plunge verification against Theodorsen/Garrick shows the difference.)
-        g_seg = g_wing.copy()
-        g_seg[n_sp - ns:n_sp] = 0.0
-        R_vel = ring_corners(V, params.te_fraction)
-        sa_v, sb_v = lattice_segments(R_vel)
-        v_mid = 0.5 * (sa_v + sb_v)
-        v_loc = params.v_inf[None, :] - v_mid + v_ind
-        F_seg = rho * g_seg[:, None] * np.cross(v_loc, b - a)
+        F_nodes = kutta_joukowski_loads(geom, sol.gamma, gamma_prev, V, v_ind, params.v_inf, dt, rho,
+                                        params.te_fraction)
         dp = pressure_jump(sol, gamma_prev, dt, rho)
-        gdot = (sol.gamma - gamma_prev) / dt
-        F_unst = (rho * gdot * geom.areas)[..., None] * geom.normals
-        F_nodes = (_corners_transpose(_segment_midpoint_transpose(F_seg, nc, ns), params.te_fraction)
-                   + _centres_transpose(F_unst))
     else:
         raise ValueError(f"force_method = {params.force_method!r} is not 'pressure' or 'kutta-joukowski'")
     force = F_nodes.sum(axis=(0, 1))

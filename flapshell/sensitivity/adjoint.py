@@ -46,9 +46,6 @@ LINEAR = ("CT", "CP", "CL")
 
 def check_gradient_config(cfg: Config) -> None:
     """Raise :class:`ConfigError` for settings the gradients do not support (before any work)."""
-    if cfg.aero.force_method != "pressure":
-        raise ConfigError(f"aero.force_method = {cfg.aero.force_method!r}: design gradients are implemented for "
-                          "'pressure' (the paper's load model) only")
     if cfg.time.n_steps < cfg.time.steps_per_cycle:
         raise ConfigError(f"time.n_cycles = {cfg.time.n_cycles}: the averages need at least one full cycle")
 
@@ -120,7 +117,7 @@ def step_relations(run: CoupledResult) -> StepRelations:
         gp = gen_alpha_parameters(cfg.solver.spectral_radius)
         rel = StepRelations(run.model, cfg.wing.n_chord, cfg.wing.n_span, cfg.dt, gp,
                             np.array([cfg.flow.velocity, 0.0, 0.0]), cfg.flow.density, cfg.aero.core_radius, True,
-                            run.frame.offset, shedding_fraction(cfg))
+                            run.frame.offset, shedding_fraction(cfg), cfg.aero.force_method)
         if len(_RELATIONS) >= 8:
             _RELATIONS.pop(next(iter(_RELATIONS)))
         _RELATIONS[key] = rel

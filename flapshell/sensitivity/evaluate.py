@@ -194,7 +194,7 @@ def evaluate(cfg: Config, thickness=None, *, case: int | None = None, functions=
 
     Parameters
     ----------
-    cfg : run configuration (``force_method`` must be "pressure").
+    cfg : run configuration (either force method).
     thickness : (n_el,) m, or None for the uniform ``cfg.material.thickness``.
     case : clamped-boundary case (default ``cfg.case``).
     functions : any of ``FUNCTIONS``; "eta" needs the CT and CP sweeps, "mass" none.

@@ -17,9 +17,11 @@ How the relations are split
 * The far wake (every wake segment not attached to the trailing edge: it does not move with
   u_i) enters through its induced velocity at the collocation points, linearized about the
   converged collocation points ``c0``: ``v_far + G (c - c0)``, with ``G = dv_far/dc``
-  (3 x 3 per point). The value and first derivative at ``c0`` are exact, so the tangent maps
-  are exact. ``v_far``, ``G`` and their derivatives with respect to the far wake come from
-  the compiled kernels, as does the wake advance, which sees all segments.
+  (3 x 3 per point); for the Kutta-Joukowski loads also at the midpoints of the wing's
+  segments, linearized about their converged positions. The value and first derivative at
+  ``c0`` are exact, so the tangent maps are exact. ``v_far``, ``G`` and their derivatives
+  with respect to the far wake come from the compiled kernels, as does the wake advance,
+  which sees all segments.
 
 Each step's coupled linear system (structure and vortex lattice; transposed for the adjoint)
 is solved by GMRES preconditioned with the two factorized diagonal blocks (the structural
@@ -47,7 +49,7 @@ from flapshell.aero.biot_savart import (
 from flapshell.aero.lattice import lattice_segments, n_spanwise_segments, panel_geometry, segment_strengths
 from flapshell.aero.uvlm import ring_incidence
 from flapshell.kinematics import beta, beta_dot, rotation_x
-from flapshell.sensitivity.relations import CHAIN_INPUTS, CHAIN_OUTPUTS, StepConstants, StepRelations
+from flapshell.sensitivity.relations import CHAIN_INPUTS, CHAIN_OUTPUTS, CHAIN_Y, StepConstants, StepRelations
 from flapshell.structure.residuals import dynamic_tangents
 
 
@@ -191,11 +193,20 @@ class StepLinearization:
         v_far += w_far  # the far-wake velocity sums both sets
         grad_v += grad_w
         self.colloc0 = colloc0
+        # Kutta-Joukowski: the far wake's velocity and its gradient at the wing segments' midpoints
+        a_w0, b_w0 = lattice_segments(geom.corners)
+        self.mid0 = 0.5 * (a_w0 + b_w0) if rel.kutta_joukowski else np.zeros((0, 3))
+        self.far = span_far | stream
+        m_far, grad_m = np.zeros_like(self.mid0), np.zeros(self.mid0.shape + (3,))
+        if rel.kutta_joukowski and self.far.any():
+            m_far, grad_m = segment_velocity_gradients(self.mid0, wa[self.far], wb[self.far], wg[self.far], core,
+                                                       mirror)
         # The arrays that every product of the step reads are JAX arrays, moved to the device
         # once: a NumPy argument of a jitted product is copied at every call, and the GMRES
         # solves call the products some twenty times per step and function.
         self.c = StepConstants(*(jnp.asarray(z, dtype=float) for z in (R, om_in, frame.rates(t)[0], colloc0,
-                                                                       grad_v, grad_w, om_f, omd_f)))
+                                                                       grad_v, grad_w, om_f, omd_f, self.mid0,
+                                                                       grad_m)))
         if r >= 1:
             w0, g0 = wake.nodes[0], wake.strengths[0]
         else:  # no wake yet: zero-strength placeholders (their cotangents are discarded)
@@ -205,8 +216,12 @@ class StepLinearization:
         sets = [np.asarray(z) for z in rel.near_sets_eval(*self.near_prim)]
         self.sets = [tuple(sets[3 * k:3 * k + 3]) for k in range(3)]
         v_near = [segment_velocities(colloc0, a_, b_, g_, core, mirror) for a_, b_, g_ in self.sets]
+        # at its own midpoint a wing segment is left out (the forward's Kutta-Joukowski loads)
+        self.mid_skip = np.arange(self.mid0.shape[0])
+        m_near = [segment_velocities(self.mid0, a_, b_, g_, core, mirror, skip=self.mid_skip if k == 0 else None)
+                  if rel.kutta_joukowski else np.zeros((0, 3)) for k, (a_, b_, g_) in enumerate(self.sets[:2])]
         self.prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0,
-                                                                 g0, v_far, w_far, *v_near))
+                                                                 g0, v_far, w_far, *v_near, m_far, *m_near))
         self.thickness = jnp.asarray(thickness, dtype=float)
         self.u, self.v = jnp.asarray(s.u, dtype=float), jnp.asarray(s.v, dtype=float)
         self.res_prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, sp_.u, sp_.v, sp_.a, thickness,
@@ -269,39 +284,64 @@ class StepLinearization:
         return x
 
     def _near_vjp(self, vbars):
-        """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near).
+        """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near) at the
+        collocation points and of (m_wing, m_near) at the wing segments' midpoints.
 
         The streamwise set is made of segments of the other two (same end points and
         strengths), so one compiled pass over the union (wing + near) with per-set cotangents
-        gives every partial: the streamwise cotangents land on the union's segments.
+        gives every partial: the streamwise cotangents land on the union's segments. The
+        midpoints (Kutta-Joukowski) are further points of the same pass; their cotangents go to
+        the end points of the wing segments they sit on.
         """
         rel = self.rel
-        p_bar, ab, bb, gb = segment_velocities_vjp_sets(self.colloc0, self.union[0], self.union[1], self.union[2],
-                                                        rel.core, rel.mirror, np.stack(vbars), self.member)
+        v_w, v_n, w_n, m_w, m_n = (np.asarray(x) for x in vbars)
+        n_m = self.mid0.shape[0]
+        points = np.concatenate([self.colloc0, self.mid0])
+        if n_m:
+            v_w, v_n = np.concatenate([v_w, m_w]), np.concatenate([v_n, m_n])
+            w_n = np.concatenate([w_n, np.zeros((n_m, 3))])
+        skip = np.concatenate([np.full(self.n_g, -1), self.mid_skip])  # the union starts with the wing set
+        p_bar, ab, bb, gb = segment_velocities_vjp_sets(points, self.union[0], self.union[1], self.union[2],
+                                                        rel.core, rel.mirror, np.stack([v_w, v_n, w_n]), self.member,
+                                                        skip)
         n_w = self.a_w.shape[0]
+        if n_m:
+            half = 0.5 * p_bar[self.n_g:]
+            ab[:n_w] += half
+            bb[:n_w] += half
+            p_bar = p_bar[:self.n_g]
         zeros = [np.zeros_like(x) for x in self.sets[2]]
         set_bars = (ab[:n_w], bb[:n_w], gb[:n_w], ab[n_w:], bb[n_w:], gb[n_w:], *zeros)
         u_b, gam_b, w0_b, g0_b = rel.near_field_vjp(self.near_prim, self.u, self.c, set_bars, p_bar)
         return np.asarray(u_b), np.asarray(gam_b), np.asarray(w0_b), np.asarray(g0_b)
 
     def _near_jvp(self, du, dgam, dw0, dg0):
-        """Tangents of (v_wing, v_near, w_near) from tangents of (u, gamma, w0, g0)."""
+        """Tangents of (v_wing, v_near, w_near, m_wing, m_near) from tangents of (u, gamma, w0, g0)."""
         rel = self.rel
         dcol, dcorn = rel.geometry_jvp(self.u, self.c, np.asarray(du))
         dsets = [np.asarray(z) for z in rel.near_sets_eval(dcorn, np.asarray(dgam), np.asarray(dw0), np.asarray(dg0))]
         dcol = np.asarray(dcol)
-        out = []
+        n_m = self.mid0.shape[0]
+        points, dpoints = self.colloc0, dcol
+        if n_m:  # the midpoints move with the wing set's end points
+            points = np.concatenate([self.colloc0, self.mid0])
+            dpoints = np.concatenate([dcol, 0.5 * (dsets[0] + dsets[1])])
+        out, mids = [], []
+        skip = np.concatenate([np.full(self.n_g, -1), self.mid_skip])
         for k, (a_, b_, g_) in enumerate(self.sets):
-            _, vd = segment_velocities_jvp(self.colloc0, a_, b_, g_, rel.core, rel.mirror, dcol, dsets[3 * k],
-                                           dsets[3 * k + 1], dsets[3 * k + 2])
-            out.append(vd)
-        return out
+            pts, dpts = (points, dpoints) if k < 2 else (self.colloc0, dcol)
+            _, vd = segment_velocities_jvp(pts, a_, b_, g_, rel.core, rel.mirror, dpts, dsets[3 * k],
+                                           dsets[3 * k + 1], dsets[3 * k + 2], skip=skip if k == 0 else None)
+            out.append(vd[:self.n_g])
+            if k < 2:
+                mids.append(vd[self.n_g:])
+        return out + mids
 
     # -- reverse mode ---------------------------------------------------------------------
     def _matvec_T(self, z):
         lam_s, lam_a = self._split(z)
         cot_f = np.asarray(-(1.0 - self.af) * self._full(lam_s)[:, :3])
-        bu, bg, *vbars = self.rel.chain_vjp_y(self.prim, self.c, np.asarray(lam_a), cot_f)
+        bu, bg, *vbars = self.rel.chain_vjp_y(self.prim, self.c, np.asarray(lam_a), cot_f)  # CHAIN_Y
         nu, ng, _, _ = self._near_vjp(vbars)
         out_u = self.K.T @ lam_s + self.model.to_free(np.asarray(bu) + nu)
         return np.concatenate([out_u, (np.asarray(bg) + ng).ravel()])
@@ -314,7 +354,7 @@ class StepLinearization:
     def _chain_full_vjp(self, cot):
         """Cotangents of every chain input, the near-field sums folded back into u, gamma, w0, g0."""
         bars = dict(zip(CHAIN_INPUTS, (np.asarray(x) for x in self.rel.chain_vjp(self.prim, self.c, cot)), strict=True))
-        nu, ng, nw0, ng0 = self._near_vjp([bars["v_wing"], bars["v_near"], bars["w_near"]])
+        nu, ng, nw0, ng0 = self._near_vjp([bars[k] for k in ("v_wing", "v_near", "w_near", "m_wing", "m_near")])
         bars["u"] = bars["u"] + nu
         bars["gamma"] = bars["gamma"] + ng
         bars["w0"] = bars["w0"] + nw0
@@ -345,12 +385,15 @@ class StepLinearization:
         corners_bar[-1] += grid_bar[0]
         return corners_bar, gamma_bar, grid_bar[1:], Gw_p_bar
 
-    def _far_vjp(self, v_bar, mask):
-        """Far-wake cotangents (W_p (r, ns+1, 3), Gw_p (r, ns)) of a velocity cotangent at c0."""
+    def _far_vjp(self, v_bar, mask, points=None):
+        """Far-wake cotangents (W_p (r, ns+1, 3), Gw_p (r, ns)) of a velocity cotangent at
+        ``points`` (default c0).
+        """
         r, ns = self.r, self.rel.ns
-        if not mask.any():
+        points = self.colloc0 if points is None else points
+        if not mask.any() or not points.shape[0]:
             return np.zeros((r, ns + 1, 3)), np.zeros((r, ns))
-        _, a_bar, b_bar, g_bar = segment_velocities_vjp(self.colloc0, self.wa[mask], self.wb[mask], self.wg[mask],
+        _, a_bar, b_bar, g_bar = segment_velocities_vjp(points, self.wa[mask], self.wb[mask], self.wg[mask],
                                                         self.rel.core, self.rel.mirror, v_bar)
         n_seg = mask.size
         A, B, G = np.zeros((n_seg, 3)), np.zeros((n_seg, 3)), np.zeros(n_seg)
@@ -404,6 +447,10 @@ class StepLinearization:
             dW, dG = self._far_vjp(tot["v_far"] + tot["w_far"], self.stream)
             W_p_bar = W_p_bar + dW
             Gw_p_bar = Gw_p_bar + dG
+            if self.mid0.shape[0]:  # m_far sums every far segment
+                dW, dG = self._far_vjp(tot["m_far"], self.far, self.mid0)
+                W_p_bar = W_p_bar + dW
+                Gw_p_bar = Gw_p_bar + dG
             W_p_bar[0] += tot["w0"]
             Gw_p_bar[0] += tot["g0"]
         out = StepState(u=tot["u_p"] + rb[1], v=tot["v_p"] + rb[2], a=tot["a_p"] + rb[3], f=rb[6],
@@ -416,9 +463,10 @@ class StepLinearization:
         du = self._full(du_f)
         dg = dg.reshape(self.rel.nc, self.rel.ns)
         vn = self._near_jvp(du, dg, np.zeros((self.rel.ns + 1, 3)), np.zeros(self.rel.ns))
-        tan = (np.asarray(du), np.asarray(dg)) + tuple(np.zeros_like(p) for p in self.prim[2:10]) + tuple(
-            np.asarray(x) for x in vn)
-        out = self.rel.chain_jvp(self.prim, self.c, tan)
+        tan = [np.zeros_like(p) for p in self.prim]
+        for k, t_ in zip(CHAIN_Y, [du, dg, *vn], strict=True):
+            tan[k] = np.asarray(t_)
+        out = self.rel.chain_jvp(self.prim, self.c, tuple(tan))
         out_s = self.K @ du_f - (1.0 - self.af) * self.model.to_free(_pad6(np.asarray(out[1])))
         return np.concatenate([out_s, np.asarray(out[0])])
 
@@ -426,21 +474,22 @@ class StepLinearization:
         zs, za = self._split(z)
         return np.concatenate([self.K_lu.solve(zs), sla.lu_solve(self.C1_lu, za, check_finite=False)])
 
-    def _far_jvp(self, W_dot, Gw_dot, mask):
+    def _far_jvp(self, W_dot, Gw_dot, mask, points=None):
         ns = self.rel.ns
-        if not mask.any():
-            return np.zeros_like(self.colloc0)
+        points = self.colloc0 if points is None else points
+        if not mask.any() or not points.shape[0]:
+            return np.zeros_like(points)
         grid_dot = np.concatenate([np.zeros((1, ns + 1, 3)), W_dot])
         ad, bd = lattice_segments(grid_dot)
         gd = segment_strengths(Gw_dot)
-        _, vd = segment_velocities_jvp(self.colloc0, self.wa[mask], self.wb[mask], self.wg[mask], self.rel.core,
-                                       self.rel.mirror, np.zeros_like(self.colloc0), ad[mask], bd[mask], gd[mask])
+        _, vd = segment_velocities_jvp(points, self.wa[mask], self.wb[mask], self.wg[mask], self.rel.core,
+                                       self.rel.mirror, np.zeros_like(points), ad[mask], bd[mask], gd[mask])
         return vd
 
     def _chain_full_jvp(self, tan_in):
-        """Chain output tangents for tangents of (u, gamma, prev..., w0, g0, v_far, w_far)."""
-        vn = self._near_jvp(tan_in[0], tan_in[1], tan_in[6], tan_in[7])
-        tan = tuple(np.asarray(z) for z in tan_in) + tuple(np.asarray(x) for x in vn)
+        """Chain output tangents for tangents of (u, gamma, prev..., w0, g0, v_far, w_far, m_far)."""
+        v_wing, v_near, w_near, m_wing, m_near = self._near_jvp(tan_in[0], tan_in[1], tan_in[6], tan_in[7])
+        tan = tuple(np.asarray(z) for z in (*tan_in[:10], v_wing, v_near, w_near, tan_in[10], m_wing, m_near))
         return [np.asarray(x) for x in self.rel.chain_jvp(self.prim, self.c, tan)]
 
     def jvp(self, sdot: StepState, thickness_dot: np.ndarray, stats: SolveStats) -> tuple[StepState, StepQuantities]:
@@ -451,13 +500,15 @@ class StepLinearization:
         if r:
             wfd = self._far_jvp(sdot.W, sdot.Gw, self.stream)
             vfd = self._far_jvp(sdot.W, sdot.Gw, self.span_far) + wfd
+            mfd = self._far_jvp(sdot.W, sdot.Gw, self.far, self.mid0)
             w0d, g0d = sdot.W[0], sdot.Gw[0]
         else:
             vfd = wfd = np.zeros_like(self.colloc0)
+            mfd = np.zeros_like(self.mid0)
             w0d, g0d = np.zeros((ns + 1, 3)), np.zeros(ns)
         zero_u = np.zeros_like(sdot.u)
         zero_g = np.zeros((nc, ns))
-        tan0 = [zero_u, zero_g, sdot.u, sdot.v, sdot.a, sdot.gamma, w0d, g0d, vfd, wfd]
+        tan0 = [zero_u, zero_g, sdot.u, sdot.v, sdot.a, sdot.gamma, w0d, g0d, vfd, wfd, mfd]
         out0 = self._chain_full_jvp(tan0)
         rs0 = np.asarray(rel.residual_jvp(self.res_prim, self.c, tuple(
             np.asarray(z) for z in (zero_u, sdot.u, sdot.v, sdot.a, thickness_dot, out0[1], sdot.f))))

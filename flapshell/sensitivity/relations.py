@@ -9,10 +9,11 @@ with the generalized-alpha relations):
     R_a = n . (v_kin + v_wing(Gamma_i) + v_wake) = 0          (no penetration, nc ns rows)
     R_s = M a_m + C v_f + P(u_f) + r_frame - (1 - alpha_f) f_i - alpha_f f_{i-1} = 0  (free DOFs)
 
-with f_i the consistent nodal load of the pressure method on the configuration u_i.
+with f_i the consistent nodal load of the run's force method (pressure or Kutta-Joukowski) on
+the configuration u_i.
 :class:`StepRelations` writes the step's local, fixed-size relations as JAX functions: the
 same functions the forward solver evaluates (:mod:`flapshell.aero.lattice`,
-:func:`flapshell.aero.uvlm.pressure_method_loads`,
+:func:`flapshell.aero.uvlm.pressure_method_loads`, :func:`~flapshell.aero.uvlm.kutta_joukowski_loads`,
 :func:`flapshell.structure.residuals.gen_alpha_residual`, the structure kernels), so that
 JAX differentiates the one formulation. The O(N^2) Biot-Savart sums stay outside: their
 values enter as inputs and their derivatives come from the compiled kernels
@@ -36,7 +37,7 @@ from flapshell.aero.lattice import (
     ring_corners,
     segment_strengths,
 )
-from flapshell.aero.uvlm import pressure_method_loads
+from flapshell.aero.uvlm import kutta_joukowski_loads, pressure_method_loads
 from flapshell.structure import assembly as asm
 from flapshell.structure.residuals import gen_alpha_residual, newmark_update
 
@@ -53,17 +54,22 @@ class StepConstants:
     grad_w: jnp.ndarray     # (nc ns, 3, 3) d w_far / d c (far streamwise segments)
     om_f: jnp.ndarray       # (3,) frame rate at t_f
     omd_f: jnp.ndarray      # (3,) frame acceleration at t_f
+    mid0: jnp.ndarray       # (n_seg, 3) converged midpoints of the wing segments (Kutta-Joukowski; else (0, 3))
+    grad_m: jnp.ndarray     # (n_seg, 3, 3) d v_far / d m there (Kutta-Joukowski; else (0, 3, 3))
 
 
 jax.tree_util.register_pytree_node(
     StepConstants,
-    lambda c: ((c.R, c.omega_in, c.omega_body, c.colloc0, c.grad_v, c.grad_w, c.om_f, c.omd_f), None),
+    lambda c: ((c.R, c.omega_in, c.omega_body, c.colloc0, c.grad_v, c.grad_w, c.om_f, c.omd_f, c.mid0, c.grad_m),
+               None),
     lambda _, ch: StepConstants(*ch),
 )
 
 #: names of the primal inputs of :meth:`StepRelations.chain`, in order
 CHAIN_INPUTS = ("u", "gamma", "u_p", "v_p", "a_p", "gamma_p", "w0", "g0", "v_far", "w_far", "v_wing", "v_near",
-                "w_near")
+                "w_near", "m_far", "m_wing", "m_near")
+#: the chain inputs that depend on the step's unknowns (u, gamma), through the near field
+CHAIN_Y = (0, 1, 10, 11, 12, 14, 15)
 #: names of its outputs, in order
 CHAIN_OUTPUTS = ("R_a", "f", "force", "power", "corners", "v", "a")
 #: the near-field segment sets: wing rings, wake segments on the trailing edge, streamwise ones
@@ -80,8 +86,11 @@ class StepRelations:
     ``geometry(u)`` -> collocation points, ring corners;
     ``near_sets(corners, gamma, w0, g0)`` -> segment end points and strengths of the wing
     lattice, of the wake segments attached to the trailing edge and of the streamwise ones
-    (linear);  compiled sums -> v_wing, v_near, w_near at the collocation points;
+    (linear);  compiled sums -> v_wing, v_near, w_near at the collocation points and, for the
+    Kutta-Joukowski loads, m_wing, m_near at the midpoints of the wing segments;
     ``chain(...)`` -> residual R_a, loads, force, power, corners, Newmark v and a.
+    The far wake enters as its velocity at the converged points and its gradient there
+    (v_far, w_far at the collocation points; m_far at the segment midpoints).
 
     Parameters
     ----------
@@ -92,16 +101,20 @@ class StepRelations:
     v_inf : (3,) m/s; rho : kg/m^3; core : m; mirror : bool; offset : (3,) m root offset.
     te_fraction : the trailing ring row behind the trailing edge, as a fraction of the last
         panel (the run's ``AeroParams.te_fraction``).
+    force_method : "pressure" or "kutta-joukowski" (the run's ``aero.force_method``).
     """
 
     def __init__(self, model, nc: int, ns: int, dt: float, gp, v_inf, rho: float, core: float,
-                 mirror: bool, offset, te_fraction: float = QUARTER_PANEL):
+                 mirror: bool, offset, te_fraction: float = QUARTER_PANEL, force_method: str = "pressure"):
         self.model = model
         self.nc, self.ns, self.dt, self.gp = nc, ns, float(dt), gp
         self.v_inf = jnp.asarray(v_inf, dtype=float)
         self.rho, self.core, self.mirror = float(rho), float(core), bool(mirror)
         self.offset = jnp.asarray(offset, dtype=float)
         self.te_fraction = float(te_fraction)
+        if force_method not in ("pressure", "kutta-joukowski"):
+            raise ValueError(f"force_method = {force_method!r} is not 'pressure' or 'kutta-joukowski'")
+        self.kutta_joukowski = force_method == "kutta-joukowski"
         self.X = jnp.asarray(model.nodes)
         self.alpha = model.damping_alpha
         self.chain_eval = jax.jit(self.chain)
@@ -143,7 +156,7 @@ class StepRelations:
                 jnp.concatenate([g_w[n_sp:], g_ch0]))
 
     def chain(self, u, gamma, u_p, v_p, a_p, gamma_p, w0, g0, v_far, w_far, v_wing, v_near, w_near,
-              c: StepConstants):
+              m_far, m_wing, m_near, c: StepConstants):
         """Panel-local relations of the step (see the class docstring); outputs CHAIN_OUTPUTS."""
         nc, ns = self.nc, self.ns
         am, af, beta_, gamma_ = self.gp
@@ -158,8 +171,15 @@ class StepRelations:
         normals = geom.normals.reshape(-1, 3)
         v_wake = v_near + v_far_loc
         R_a = jnp.sum(normals * (v_kin + v_wing + v_wake), axis=-1)
-        F_nodes, _ = pressure_method_loads(geom, gamma, gamma_p, v_kin.reshape(nc, ns, 3), v_wake.reshape(nc, ns, 3),
-                                           (w_near + w_far_loc).reshape(nc, ns, 3), self.dt, self.rho)
+        if self.kutta_joukowski:
+            a_w, b_w = lattice_segments(geom.corners)
+            m_far_loc = m_far + jnp.einsum("pij,pj->pi", c.grad_m, 0.5 * (a_w + b_w) - c.mid0)
+            F_nodes = kutta_joukowski_loads(geom, gamma, gamma_p, Vg, m_wing + m_near + m_far_loc, self.v_inf,
+                                            self.dt, self.rho, self.te_fraction)
+        else:
+            F_nodes, _ = pressure_method_loads(geom, gamma, gamma_p, v_kin.reshape(nc, ns, 3),
+                                               v_wake.reshape(nc, ns, 3), (w_near + w_far_loc).reshape(nc, ns, 3),
+                                               self.dt, self.rho)
         f_body = F_nodes.reshape(-1, 3) @ c.R
         force = F_nodes.sum(axis=(0, 1))
         power = -jnp.sum(F_nodes * Vg)
@@ -195,15 +215,23 @@ class StepRelations:
         return f(cot)
 
     def _chain_vjp_y(self, prim, c, cot_ra, cot_f):
-        """Cotangents on (u, gamma, v_wing, v_near, w_near) for cotangents on R_a and f only."""
-        def fn(u, g, vw, vn, wn):
-            return self.chain(u, g, *prim[2:10], vw, vn, wn, c)[:2]
-        _, f = jax.vjp(fn, prim[0], prim[1], *prim[10:13])
+        """Cotangents on the inputs CHAIN_Y (u, gamma, v_wing, v_near, w_near, m_wing, m_near)
+        for cotangents on R_a and f only.
+        """
+        def fn(*y):
+            p = list(prim)
+            for k, yk in zip(CHAIN_Y, y, strict=True):
+                p[k] = yk
+            return self.chain(*p, c)[:2]
+        _, f = jax.vjp(fn, *(prim[k] for k in CHAIN_Y))
         return f((cot_ra, cot_f))
 
     def _near_field_vjp(self, near_prim, u, c, set_bars, colloc_bar):
         """Cotangents of (u, gamma, w0, g0) from those of the near-field segment sets and of the
         collocation points: the transposes of ``near_sets`` and ``geometry`` in one product.
+
+        The wing segments' midpoints are functions of the wing set's end points, so their
+        cotangents arrive on those.
         """
         corners_bar, gamma_bar, w0_bar, g0_bar = jax.vjp(self.near_sets, *near_prim)[1](set_bars)
         u_bar = jax.vjp(lambda uu: self.geometry(uu, c), u)[1]((colloc_bar, corners_bar))[0]

@@ -251,3 +251,63 @@ def test_vjp_kernels_give_the_same_bits_on_any_number_of_threads(n_p):
     finally:
         nb.set_num_threads(threads)
     assert results[0] == results[1]
+
+
+def _skipping_reference(skip, core, mirror):
+    """JAX reference of the sums with ``skip``: point i without segment skip[i] (its image kept)."""
+    from flapshell.aero.biot_savart import _mirror_jax, _segment_velocity_jax
+
+    def f(p, a_, b_, g_):
+        rows = []
+        for i in range(p.shape[0]):
+            keep = np.arange(a_.shape[0]) != skip[i]
+            v = _segment_velocity_jax(p[i:i + 1], a_[keep], b_[keep], g_[keep], core)
+            if mirror:
+                v = v + _segment_velocity_jax(p[i:i + 1], _mirror_jax(b_), _mirror_jax(a_), g_, core)
+            rows.append(v)
+        return jnp.concatenate(rows)
+    return f
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_skip_leaves_out_one_segment_per_point_in_every_kernel(mirror):
+    """``skip``: point i leaves out segment skip[i] (not its image), in the forward sum, its
+    JVP and its VJP (one set and several), against the JAX reference summed without it. The
+    points sit at the skipped segments' midpoints, as in the Kutta-Joukowski loads, where the
+    left-out term is round-off amplified by 1/eps^2. A bad index is refused.
+    """
+    pts, a, b, g, _, rng = _inputs(11, False, n_p=150)  # 2 blocks of the VJP kernels
+    core = 1e-6
+    n_p, n_s = pts.shape[0], a.shape[0]
+    skip = np.full(n_p, -1)
+    skip[:100] = rng.integers(0, n_s, 100)  # some segments skipped by several points
+    pts[:100] = 0.5 * (a[skip[:100]] + b[skip[:100]])
+    assert np.bincount(skip[:100]).max() > 1
+    f = _skipping_reference(skip, core, mirror)
+    args = tuple(map(jnp.asarray, (pts, a, b, g)))
+    v_ref = np.asarray(f(*args))
+    v = segment_velocities(pts, a, b, g, core, mirror, skip=skip)
+    _close(v, v_ref)
+    d = [rng.normal(size=x.shape) for x in (pts, a, b, g)]
+    _, t_ref = jax.jvp(f, args, tuple(map(jnp.asarray, d)))
+    v2, t = segment_velocities_jvp(pts, a, b, g, core, mirror, *d, skip=skip)
+    _close(v2, v, rtol=1e-12, atol_rel=1e-14)
+    _close(t, t_ref)
+    vb = rng.normal(size=pts.shape)
+    bars_ref = jax.vjp(f, *args)[1](jnp.asarray(vb))
+    for x, ref in zip(segment_velocities_vjp(pts, a, b, g, core, mirror, vb, skip=skip), bars_ref, strict=True):
+        _close(x, ref)
+    # two sets: the second (half the segments) with its own cotangent
+    member = np.stack([np.ones(n_s), (np.arange(n_s) % 2).astype(float)])
+    vb2 = rng.normal(size=pts.shape)
+    sets = segment_velocities_vjp_sets(pts, a, b, g, core, mirror, np.stack([vb, vb2]), member, skip)
+    half = member[1] == 1.0
+    g2 = jnp.where(jnp.asarray(half), 1.0, 0.0)
+    bars2 = jax.vjp(lambda p, a_, b_, g_: f(p, a_, b_, g_ * g2), *args)[1](jnp.asarray(vb2))
+    for x, r1, r2 in zip(sets, bars_ref, bars2, strict=True):
+        _close(x, np.asarray(r1) + np.asarray(r2))
+    # without skip the same kernels sum every segment
+    _close(segment_velocities(pts, a, b, g, core, mirror),
+           np.asarray(segment_velocities_jax(*args, core, mirror)))
+    with pytest.raises(ValueError, match=r"skip must hold segment indices in \[0, 53\) or -1"):
+        segment_velocities(pts, a, b, g, core, mirror, skip=np.full(n_p, n_s))

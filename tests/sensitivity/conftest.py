@@ -25,3 +25,14 @@ def coarse_thickness(seed: int = 0) -> np.ndarray:
 def coarse_run():
     run = simulate_coupled(coarse_config(), thickness=coarse_thickness())
     return {"run": run, "relations": step_relations(run)}
+
+
+def kutta_joukowski_config():
+    """:func:`coarse_config` with the Kutta-Joukowski loads."""
+    return with_overrides(coarse_config(), aero={"force_method": "kutta-joukowski"})
+
+
+@pytest.fixture(scope="session")
+def coarse_run_kj():
+    run = simulate_coupled(kutta_joukowski_config(), thickness=coarse_thickness())
+    return {"run": run, "relations": step_relations(run)}

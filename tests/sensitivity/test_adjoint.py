@@ -103,8 +103,6 @@ def test_an_unreachable_step_tolerance_raises_adjoint_convergence_error(coarse_r
 
 def test_bad_input_is_refused_before_work():
     cfg = coarse_config()
-    with pytest.raises(ConfigError, match="force_method"):
-        evaluate(with_overrides(cfg, aero={"force_method": "kutta-joukowski"}), coarse_thickness())
     with pytest.raises(ConfigError, match="thickness"):
         evaluate(cfg, -coarse_thickness())
     with pytest.raises(ConfigError, match="functions"):

@@ -31,14 +31,20 @@ def test_gradient_command_writes_folder(tmp_path):
     assert np.all(np.isfinite(data))
 
 
-def test_gradient_command_bad_input(tmp_path, capsys):
+def test_gradient_command_with_kutta_joukowski_loads(tmp_path):
+    """The Kutta-Joukowski loads are differentiable from the command line too: the summary
+    names the force method and the finite-difference check agrees to 1e-5.
+    """
     cfg_file = tmp_path / "kj.toml"
     cfg_file.write_text(coarse_config().to_toml().replace('force_method = "pressure"',
                                                           'force_method = "kutta-joukowski"'))
-    rc = main(["gradient", "--config", str(cfg_file), "--out", str(tmp_path / "g"), "--quiet"])
-    assert rc == 2
-    assert "force_method" in capsys.readouterr().err
-    assert not (tmp_path / "g").exists()
+    out = tmp_path / "g"
+    rc = main(["gradient", "--config", str(cfg_file), "--function", "CT", "--check-fd", "1", "--out", str(out),
+               "--quiet"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["aero"]["force_method"] == "kutta-joukowski"
+    assert summary["finite_difference_check"]["directions"][0]["CT"]["relative_error"] < 1e-5
 
 
 def test_gradient_command_reports_a_failed_step_solve_as_exit_3(tmp_path, monkeypatch, capsys):
