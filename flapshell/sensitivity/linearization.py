@@ -283,6 +283,15 @@ class StepLinearization:
         stats.residuals.append(res)
         return x
 
+    def _points_skip(self):
+        """The ``skip`` of the near-field passes over [collocation points; midpoints]: each
+        midpoint leaves out its own wing segment (the union and the wing set start with the
+        wing's segments); None without midpoints (the pressure method).
+        """
+        if not self.mid0.shape[0]:
+            return None
+        return np.concatenate([np.full(self.n_g, -1), self.mid_skip])
+
     def _near_vjp(self, vbars):
         """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near) at the
         collocation points and of (m_wing, m_near) at the wing segments' midpoints.
@@ -300,7 +309,7 @@ class StepLinearization:
         if n_m:
             v_w, v_n = np.concatenate([v_w, m_w]), np.concatenate([v_n, m_n])
             w_n = np.concatenate([w_n, np.zeros((n_m, 3))])
-        skip = np.concatenate([np.full(self.n_g, -1), self.mid_skip])  # the union starts with the wing set
+        skip = self._points_skip()
         p_bar, ab, bb, gb = segment_velocities_vjp_sets(points, self.union[0], self.union[1], self.union[2],
                                                         rel.core, rel.mirror, np.stack([v_w, v_n, w_n]), self.member,
                                                         skip)
@@ -327,7 +336,7 @@ class StepLinearization:
             points = np.concatenate([self.colloc0, self.mid0])
             dpoints = np.concatenate([dcol, 0.5 * (dsets[0] + dsets[1])])
         out, mids = [], []
-        skip = np.concatenate([np.full(self.n_g, -1), self.mid_skip])
+        skip = self._points_skip()
         for k, (a_, b_, g_) in enumerate(self.sets):
             pts, dpts = (points, dpoints) if k < 2 else (self.colloc0, dcol)
             _, vd = segment_velocities_jvp(pts, a_, b_, g_, rel.core, rel.mirror, dpts, dsets[3 * k],
