@@ -1,6 +1,7 @@
 """Total derivative on the paper case (slow): adjoint . d against a central finite difference.
 
-Paper wing, 16 x 8 panels (256 elements), 200 steps (4 cycles), case 1, uniform 0.5 mm;
+Paper wing, 16 x 8 panels (256 elements), 200 steps (4 cycles), case 1, uniform 0.5 mm, each
+force method;
 d a seeded random direction with |d_e| ~ 1e-4 m, thickness +/- 1e-3 d; forward runs converged
 to 1e-10 (Newton and sub-iterations). Required agreement: 1e-4 relative. A second test does
 the same at an ill-conditioned thin-root design of case 2 (tests/data), along one element.
@@ -12,14 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flapshell.config import with_overrides
 from flapshell.io import read_thickness
 from flapshell.sensitivity import evaluate
 from flapshell.verification.sensitivity import fd_check, paper_config
 
 
 @pytest.mark.slow
-def test_paper_case_gradient_matches_finite_difference():
-    cfg = paper_config()
+@pytest.mark.parametrize("force_method", ["pressure", "kutta-joukowski"])
+def test_paper_case_gradient_matches_finite_difference(force_method):
+    cfg = with_overrides(paper_config(), aero={"force_method": force_method})
     r = fd_check(cfg, np.full(256, cfg.material.thickness), seed=11, functions=("CT", "CP"))
     for f in ("CT", "CP"):
         assert r[f]["adjoint"] == pytest.approx(r[f]["fd"], rel=1e-4), (f, r[f])
