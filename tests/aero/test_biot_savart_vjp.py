@@ -255,17 +255,15 @@ def test_vjp_kernels_give_the_same_bits_on_any_number_of_threads(n_p):
 
 def _skipping_reference(skip, core, mirror):
     """JAX reference of the sums with ``skip``: point i without segment skip[i] (its image kept)."""
-    from flapshell.aero.biot_savart import _mirror_jax, _segment_velocity_jax
+    from flapshell.aero.biot_savart import _mirror_jax, _pair_velocity_jax
 
     def f(p, a_, b_, g_):
-        rows = []
-        for i in range(p.shape[0]):
-            keep = np.arange(a_.shape[0]) != skip[i]
-            v = _segment_velocity_jax(p[i:i + 1], a_[keep], b_[keep], g_[keep], core)
-            if mirror:
-                v = v + _segment_velocity_jax(p[i:i + 1], _mirror_jax(b_), _mirror_jax(a_), g_, core)
-            rows.append(v)
-        return jnp.concatenate(rows)
+        keep = jnp.asarray(np.arange(a_.shape[0])[None, :] != np.asarray(skip)[:, None], dtype=float)
+        v = jnp.sum(_pair_velocity_jax(p[:, None, :], a_[None], b_[None], g_[None], core) * keep[..., None], axis=1)
+        if mirror:
+            v = v + _pair_velocity_jax(p[:, None, :], _mirror_jax(b_)[None], _mirror_jax(a_)[None], g_[None],
+                                       core).sum(axis=1)
+        return v
     return f
 
 
