@@ -213,25 +213,20 @@ def _most_skips(skip_ptr):
 
 
 @nb.njit(inline="always")
-def _hold(skip_ptr, skip_pts, s, i0, m, v, w, held):
-    """Keep the rows 0-2 of ``v`` and ``w`` of the block's points that leave out segment s."""
+def _swap_held(skip_ptr, skip_pts, s, i0, m, v, w, held, keep):
+    """For the block's points that leave out segment s: keep (``keep``) their rows 0-2 of
+    ``v`` and ``w`` in ``held``, or put back what was kept (their sums without segment s).
+    """
     for q in range(skip_ptr[s + 1] - skip_ptr[s]):
         j = skip_pts[skip_ptr[s] + q] - i0
         if 0 <= j < m:
             for k in range(3):
-                held[k, q] = v[k, j]
-                held[3 + k, q] = w[k, j]
-
-
-@nb.njit(inline="always")
-def _give_back(skip_ptr, skip_pts, s, i0, m, v, w, held):
-    """Put back what :func:`_hold` kept: those points' sums without segment s."""
-    for q in range(skip_ptr[s + 1] - skip_ptr[s]):
-        j = skip_pts[skip_ptr[s] + q] - i0
-        if 0 <= j < m:
-            for k in range(3):
-                v[k, j] = held[k, q]
-                w[k, j] = held[3 + k, q]
+                if keep:
+                    held[k, q] = v[k, j]
+                    held[3 + k, q] = w[k, j]
+                else:
+                    v[k, j] = held[k, q]
+                    w[k, j] = held[3 + k, q]
 
 
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
@@ -268,7 +263,7 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, skip
             for img in range(n_img):
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 if skip_ptr is not None and img == 0:
-                    _hold(skip_ptr, skip_pts, s, i0, m, v, w, held)
+                    _swap_held(skip_ptr, skip_pts, s, i0, m, v, w, held, True)
                 if subset[s]:
                     for j in range(m):
                         ux, uy, uz = _pair(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz, eps2)
@@ -285,7 +280,7 @@ def _velocities_kernel(points, a, b, gamma, eps2, mirror, n_chunks, subset, skip
                         v[1, j] = _fma(g, uy, v[1, j])
                         v[2, j] = _fma(g, uz, v[2, j])
                 if skip_ptr is not None and img == 0:
-                    _give_back(skip_ptr, skip_pts, s, i0, m, v, w, held)
+                    _swap_held(skip_ptr, skip_pts, s, i0, m, v, w, held, False)
         for j in range(m):
             for k in range(3):
                 out[i0 + j, k] = v[k, j] / FOUR_PI
@@ -523,7 +518,7 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 dax, day, daz, dbx, dby, dbz = _segment_ends(a_dot, b_dot, s, img)
                 if skip_ptr is not None and img == 0:
-                    _hold(skip_ptr, skip_pts, s, i0, m, acc, tangent, held)
+                    _swap_held(skip_ptr, skip_pts, s, i0, m, acc, tangent, held, True)
                 for j in range(m):
                     ux, uy, uz, wx, wy, wz = _pair_jvp(x[0, j], x[1, j], x[2, j], ax, ay, az, bx, by, bz,
                                                        x[3, j], x[4, j], x[5, j], dax, day, daz, dbx, dby, dbz,
@@ -535,7 +530,7 @@ def _velocities_jvp_kernel(points, a, b, gamma, points_dot, a_dot, b_dot, gamma_
                     acc[4, j] = _fma(gd, uy, _fma(g, wy, acc[4, j]))
                     acc[5, j] = _fma(gd, uz, _fma(g, wz, acc[5, j]))
                 if skip_ptr is not None and img == 0:
-                    _give_back(skip_ptr, skip_pts, s, i0, m, acc, tangent, held)
+                    _swap_held(skip_ptr, skip_pts, s, i0, m, acc, tangent, held, False)
         for j in range(m):
             for k in range(3):
                 out[i0 + j, k] = acc[k, j] / FOUR_PI
@@ -628,10 +623,10 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
                 ax, ay, az, bx, by, bz = _segment_ends(a, b, s, img)
                 if skip_ptr is not None:
                     if img == 0:  # the skipping points' w set aside (0 in this pass)
-                        _hold(skip_ptr, skip_pts, s, i0, m, w, nothing, held)
-                        _give_back(skip_ptr, skip_pts, s, i0, m, w, nothing, zeros)
+                        _swap_held(skip_ptr, skip_pts, s, i0, m, w, nothing, held, True)
+                        _swap_held(skip_ptr, skip_pts, s, i0, m, w, nothing, zeros, False)
                     else:
-                        _give_back(skip_ptr, skip_pts, s, i0, m, w, nothing, held)
+                        _swap_held(skip_ptr, skip_pts, s, i0, m, w, nothing, held, False)
                 # The loop over points stores each point's terms, summed after it (_row_sums):
                 # sums inside it would need ``reassoc`` to vectorize.
                 for j in range(m):

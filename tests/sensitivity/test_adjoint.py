@@ -70,8 +70,15 @@ def test_adjoint_equals_direct_method(coarse_run, gradients, direction):
     size-fixed blocks (2.5e-9 and 5.4e-9 with blocks per thread). That is 2.3e-9 of
     ||g|| ||d||, the size of the terms of the dot product.
     """
+    assert_adjoint_equals_direct(coarse_run["run"], gradients, direction)
+
+
+def assert_adjoint_equals_direct(run, gradients, direction) -> None:
+    """C_T, C_P: relative 1e-8; C_L: 1e-8 of ||g|| ||d|| (the test above); both sweeps' step
+    solves to 1e-9 or better.
+    """
     g, rep = gradients
-    d, rep_d = direct_derivatives(coarse_run["run"], direction[None], ("CT", "CP", "CL"))
+    d, rep_d = direct_derivatives(run, direction[None], ("CT", "CP", "CL"))
     for k in ("CT", "CP"):
         assert g[k] @ direction == pytest.approx(d[k][0], rel=1e-8), k
     scale = np.linalg.norm(g["CL"]) * np.linalg.norm(direction)

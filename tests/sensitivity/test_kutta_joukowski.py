@@ -14,11 +14,12 @@
 import numpy as np
 import pytest
 
-from flapshell.sensitivity import adjoint_gradients, direct_derivatives, evaluate
-from flapshell.sensitivity.linearization import SolveStats, StepLinearization, StepQuantities
+from flapshell.sensitivity import adjoint_gradients, evaluate
+from flapshell.sensitivity.linearization import StepLinearization
 
 from .conftest import coarse_thickness, kutta_joukowski_config
-from .test_linearization import _random_state
+from .test_adjoint import assert_adjoint_equals_direct
+from .test_linearization import transpose_pair
 
 EPS = 1e-3
 
@@ -44,36 +45,18 @@ def test_kutta_joukowski_gradients_match_central_differences(gradients, directio
 
 
 def test_kutta_joukowski_adjoint_equals_direct_method(coarse_run_kj, gradients, direction):
-    g, rep = gradients
-    d, rep_d = direct_derivatives(coarse_run_kj["run"], direction[None], ("CT", "CP", "CL"))
-    for k in ("CT", "CP"):
-        assert g[k] @ direction == pytest.approx(d[k][0], rel=1e-8), k
-    scale = np.linalg.norm(g["CL"]) * np.linalg.norm(direction)
-    assert abs(g["CL"] @ direction - d["CL"][0]) <= 1e-8 * scale
-    assert rep.max_residual <= 1e-9 and rep_d.max_residual <= 1e-9
+    assert_adjoint_equals_direct(coarse_run_kj["run"], gradients, direction)
 
 
 def test_kutta_joukowski_step_chain_and_transpose(coarse_run_kj):
     run, rel = coarse_run_kj["run"], coarse_run_kj["relations"]
     cfg, model = run.config, run.model
     assert rel.kutta_joukowski
-    nc, ns = cfg.wing.n_chord, cfg.wing.n_span
     rng = np.random.default_rng(7)
     for i in (1, 3, cfg.time.n_steps - 1):
         lin = StepLinearization(rel, run, i, model.thickness, cfg, 1e-11)
         out = rel.chain_eval(*lin.prim, lin.c)
         np.testing.assert_allclose(np.asarray(out[1]), run.steps[i].loads_body, rtol=0,
                                    atol=1e-10 * np.max(np.abs(run.steps[i].loads_body)))
-        scale = {"u": 1e-3, "v": 1e-1, "a": 10.0, "f": 1e-2, "gamma": 1e-2, "W": 1e-3, "Gw": 1e-2}
-        sdot = _random_state(rng, model, nc, ns, lin.r, scale)
-        tdot = 1e-5 * rng.standard_normal(model.n_elements)
-        sbar = _random_state(rng, model, nc, ns, lin.r + 1, {})
-        w = StepQuantities(force=rng.standard_normal(3), power=rng.standard_normal(), SE=rng.standard_normal(),
-                           KE=rng.standard_normal(), PD=rng.standard_normal())
-        stats = SolveStats([], [])
-        s_out, q = lin.jvp(sdot, tdot, stats)
-        prev_bar, t_bar, _ = lin.vjp(sbar, w, stats)
-        lhs = sum(np.sum(a * b) for a, b in zip(sbar, s_out, strict=True)) + float(w.force @ q.force) + sum(
-            getattr(w, k) * getattr(q, k) for k in ("power", "SE", "KE", "PD"))
-        rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot, strict=True)) + float(t_bar @ tdot)
+        lhs, rhs = transpose_pair(lin, rng, model, cfg.wing.n_chord, cfg.wing.n_span)
         assert lhs == pytest.approx(rhs, rel=1e-8), (i, lhs, rhs)

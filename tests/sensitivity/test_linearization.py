@@ -70,17 +70,24 @@ def test_step_vjp_is_transpose_of_jvp(coarse_run):
     rng = np.random.default_rng(7)
     for i in (1, 3, cfg.time.n_steps - 1):
         lin = StepLinearization(rel, run, i, model.thickness, cfg, 1e-11)
-        r = lin.r
-        scale = {"u": 1e-3, "v": 1e-1, "a": 10.0, "f": 1e-2, "gamma": 1e-2, "W": 1e-3, "Gw": 1e-2}
-        sdot = _random_state(rng, model, nc, ns, r, scale)
-        tdot = 1e-5 * rng.standard_normal(model.n_elements)
-        sbar = _random_state(rng, model, nc, ns, r + 1, {})
-        w = StepQuantities(force=rng.standard_normal(3), power=rng.standard_normal(), SE=rng.standard_normal(),
-                           KE=rng.standard_normal(), PD=rng.standard_normal())
-        stats = SolveStats([], [])
-        s_out, q = lin.jvp(sdot, tdot, stats)
-        prev_bar, t_bar, _ = lin.vjp(sbar, w, stats)
-        lhs = sum(np.sum(a * b) for a, b in zip(sbar, s_out, strict=True)) + float(w.force @ q.force) + sum(
-            getattr(w, k) * getattr(q, k) for k in ("power", "SE", "KE", "PD"))
-        rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot, strict=True)) + float(t_bar @ tdot)
+        lhs, rhs = transpose_pair(lin, rng, model, nc, ns)
         assert lhs == pytest.approx(rhs, rel=1e-8), (i, lhs, rhs)
+
+
+def transpose_pair(lin, rng, model, nc, ns) -> tuple[float, float]:
+    """<s_bar_i, J s_dot> + <w, q_dot> and <J^T (s_bar_i, w), (s_dot, t_dot)> of one step on
+    seeded random directions (equal if the step's VJP is the transpose of its JVP).
+    """
+    scale = {"u": 1e-3, "v": 1e-1, "a": 10.0, "f": 1e-2, "gamma": 1e-2, "W": 1e-3, "Gw": 1e-2}
+    sdot = _random_state(rng, model, nc, ns, lin.r, scale)
+    tdot = 1e-5 * rng.standard_normal(model.n_elements)
+    sbar = _random_state(rng, model, nc, ns, lin.r + 1, {})
+    w = StepQuantities(force=rng.standard_normal(3), power=rng.standard_normal(), SE=rng.standard_normal(),
+                       KE=rng.standard_normal(), PD=rng.standard_normal())
+    stats = SolveStats([], [])
+    s_out, q = lin.jvp(sdot, tdot, stats)
+    prev_bar, t_bar, _ = lin.vjp(sbar, w, stats)
+    lhs = sum(np.sum(a * b) for a, b in zip(sbar, s_out, strict=True)) + float(w.force @ q.force) + sum(
+        getattr(w, k) * getattr(q, k) for k in ("power", "SE", "KE", "PD"))
+    rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot, strict=True)) + float(t_bar @ tdot)
+    return lhs, rhs
