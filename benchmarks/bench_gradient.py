@@ -8,11 +8,14 @@ Prints and saves (benchmarks/results/bench_gradient.json):
 * peak memory (RSS) and the load average.
 A one-cycle warm-up compiles the kernels and the JAX relations first.
 
-    .venv/bin/python benchmarks/bench_gradient.py
+    .venv/bin/python benchmarks/bench_gradient.py [--force-method kutta-joukowski]
+
+The Kutta-Joukowski loads save to bench_gradient_kutta-joukowski.json.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import resource
@@ -29,8 +32,11 @@ from flapshell.sensitivity import adjoint_gradients, direct_derivatives
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--force-method", choices=("pressure", "kutta-joukowski"), default="pressure")
+    args = ap.parse_args()
     setup()
-    cfg = Config()
+    cfg = with_overrides(Config(), aero={"force_method": args.force_method})
     warm = simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}))
     adjoint_gradients(warm, ("CT", "CP"))
     direct_derivatives(warm, np.ones((1, 256)) * 1e-5, ("CT", "CP"))
@@ -49,6 +55,7 @@ def main() -> None:
     direct_256 = rep1.wall_time + 255 * per_dir
     out = {
         "case": "paper case 1, 16 x 8 panels / 256 triangles, 200 steps, gradients of CT_ave and CP_ave",
+        "force_method": args.force_method,
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform()},
         "load_average_1min_before_after": [load0, os.getloadavg()[0]],
         "forward_s": t_fwd,
@@ -66,7 +73,7 @@ def main() -> None:
         "peak_rss_MiB_after_adjoint": rss_adj,
         "version": flapshell.__version__,
     }
-    save("bench_gradient", out)
+    save("bench_gradient" if args.force_method == "pressure" else f"bench_gradient_{args.force_method}", out)
 
 
 if __name__ == "__main__":
