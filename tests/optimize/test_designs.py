@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from fake_physics import FakePhysics, max_thrust_optimum, stress
 
+from flapshell.optimize.case import optimize_case
 from flapshell.optimize.designs import run_name, stress_study, study_runs
 from flapshell.optimize.problems import with_stress_limit
 from flapshell.optimize.reproduce import quick_config
@@ -54,3 +55,19 @@ def test_stress_study_tables_and_tradeoff(tmp_path):
     with pytest.raises(ValueError, match="limits_mpa"):
         stress_study(tmp_path / "x", limits_mpa=(np.nan,))
     assert not (tmp_path / "x").exists()
+
+
+def test_a_run_of_optimize_in_the_study_layout_is_picked_up_by_resume(tmp_path):
+    """A folder written by ``flapshell optimize`` (its own baseline inside) at the study's
+    place of that run (results/stress/case2/max-thrust-stress80MPa is one) is continued by
+    ``--resume``, not repeated: the study asks the physics for no stress evaluation of it.
+    """
+    cfg = quick_config()
+    alone = optimize_case(cfg, 2, with_stress_limit("max-thrust", 80e6), tmp_path / "case2" / "max-thrust-stress80MPa",
+                          max_iter=5, evaluate=FakePhysics().evaluate, forward=FakePhysics().forward)
+    fp = FakePhysics()
+    s = stress_study(tmp_path, quick=True, max_iter=5, cases=(2,), limits_mpa=(80.0,), evaluate=fp.evaluate,
+                     forward=fp.forward, resume=True)
+    assert fp.stress_windows and set(fp.stress_windows) == {None}  # only the two runs without a stress limit
+    row = next(r for r in s["rows"] if r["run"] == "max-thrust-stress80MPa")
+    assert row["iterations"] == alone.summary["iterations"] == 5 and row["verified"]
