@@ -44,12 +44,19 @@ class AeroHistory:
 
 def shedding_fraction(cfg: Config) -> float:
     """The trailing ring row behind the trailing edge as a fraction of the last panel
-    (``AeroParams.te_fraction``) for ``cfg.aero.shedding``: 0.25, or ``shedding_fraction`` U dt
-    over the panel chord (the chordwise spacing is uniform, :func:`flapshell.mesh.wing_mesh`).
+    (``AeroParams.te_fraction``) for ``cfg.aero.shedding``: 0.25, or :func:`step_fraction`
+    (the chordwise spacing is uniform, :func:`flapshell.mesh.wing_mesh`).
     """
     if cfg.aero.shedding == "quarter-panel":
         return QUARTER_PANEL
-    return cfg.aero.shedding_fraction * cfg.flow.velocity * cfg.dt / (cfg.wing.chord / cfg.wing.n_chord)
+    return step_fraction(cfg.aero.shedding_fraction, cfg.flow.velocity, cfg.dt, cfg.wing.chord / cfg.wing.n_chord)
+
+
+def step_fraction(fraction: float, velocity: float, dt: float, panel_chord: float) -> float:
+    """``AeroParams.te_fraction`` that sheds ``fraction`` of the free stream's travel in one
+    step, U dt, behind the trailing edge, on panels of chord ``panel_chord``.
+    """
+    return fraction * velocity * dt / panel_chord
 
 
 def aero_params(cfg: Config) -> AeroParams:

@@ -194,8 +194,10 @@ class StepLinearization:
         grad_v += grad_w
         self.colloc0 = colloc0
         # Kutta-Joukowski: the far wake's velocity and its gradient at the wing segments' midpoints
-        a_w0, b_w0 = lattice_segments(geom.corners)
-        self.mid0 = 0.5 * (a_w0 + b_w0) if rel.kutta_joukowski else np.zeros((0, 3))
+        self.mid0 = np.zeros((0, 3))
+        if rel.kutta_joukowski:
+            a_w0, b_w0 = lattice_segments(geom.corners)
+            self.mid0 = 0.5 * (a_w0 + b_w0)
         self.far = span_far | stream
         m_far, grad_m = np.zeros_like(self.mid0), np.zeros(self.mid0.shape + (3,))
         if rel.kutta_joukowski and self.far.any():
@@ -216,9 +218,13 @@ class StepLinearization:
         sets = [np.asarray(z) for z in rel.near_sets_eval(*self.near_prim)]
         self.sets = [tuple(sets[3 * k:3 * k + 3]) for k in range(3)]
         v_near = [segment_velocities(colloc0, a_, b_, g_, core, mirror) for a_, b_, g_ in self.sets]
-        # at its own midpoint a wing segment is left out (the forward's Kutta-Joukowski loads)
-        self.mid_skip = np.arange(self.mid0.shape[0])
-        m_near = [segment_velocities(self.mid0, a_, b_, g_, core, mirror, skip=self.mid_skip if k == 0 else None)
+        # The near-field passes run over [collocation points; midpoints]; at its own midpoint a
+        # wing segment is left out (the forward's Kutta-Joukowski loads; the union and the wing
+        # set start with the wing's segments). No midpoints, no skip: the pressure method.
+        mid_skip = np.arange(self.mid0.shape[0])
+        self.points = np.concatenate([colloc0, self.mid0])
+        self.points_skip = np.concatenate([np.full(colloc0.shape[0], -1), mid_skip]) if mid_skip.size else None
+        m_near = [segment_velocities(self.mid0, a_, b_, g_, core, mirror, skip=mid_skip if k == 0 else None)
                   if rel.kutta_joukowski else np.zeros((0, 3)) for k, (a_, b_, g_) in enumerate(self.sets[:2])]
         self.prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0,
                                                                  g0, v_far, w_far, *v_near, m_far, *m_near))
@@ -283,15 +289,6 @@ class StepLinearization:
         stats.residuals.append(res)
         return x
 
-    def _points_skip(self):
-        """The ``skip`` of the near-field passes over [collocation points; midpoints]: each
-        midpoint leaves out its own wing segment (the union and the wing set start with the
-        wing's segments); None without midpoints (the pressure method).
-        """
-        if not self.mid0.shape[0]:
-            return None
-        return np.concatenate([np.full(self.n_g, -1), self.mid_skip])
-
     def _near_vjp(self, vbars):
         """Cotangents of (u, gamma, w0, g0) from cotangents of (v_wing, v_near, w_near) at the
         collocation points and of (m_wing, m_near) at the wing segments' midpoints.
@@ -305,14 +302,12 @@ class StepLinearization:
         rel = self.rel
         v_w, v_n, w_n, m_w, m_n = (np.asarray(x) for x in vbars)
         n_m = self.mid0.shape[0]
-        points = np.concatenate([self.colloc0, self.mid0])
         if n_m:
             v_w, v_n = np.concatenate([v_w, m_w]), np.concatenate([v_n, m_n])
             w_n = np.concatenate([w_n, np.zeros((n_m, 3))])
-        skip = self._points_skip()
-        p_bar, ab, bb, gb = segment_velocities_vjp_sets(points, self.union[0], self.union[1], self.union[2],
+        p_bar, ab, bb, gb = segment_velocities_vjp_sets(self.points, self.union[0], self.union[1], self.union[2],
                                                         rel.core, rel.mirror, np.stack([v_w, v_n, w_n]), self.member,
-                                                        skip)
+                                                        self.points_skip)
         n_w = self.a_w.shape[0]
         if n_m:
             half = 0.5 * p_bar[self.n_g:]
@@ -330,17 +325,15 @@ class StepLinearization:
         dcol, dcorn = rel.geometry_jvp(self.u, self.c, np.asarray(du))
         dsets = [np.asarray(z) for z in rel.near_sets_eval(dcorn, np.asarray(dgam), np.asarray(dw0), np.asarray(dg0))]
         dcol = np.asarray(dcol)
-        n_m = self.mid0.shape[0]
-        points, dpoints = self.colloc0, dcol
-        if n_m:  # the midpoints move with the wing set's end points
-            points = np.concatenate([self.colloc0, self.mid0])
+        dpoints = dcol
+        if self.mid0.shape[0]:  # the midpoints move with the wing set's end points
             dpoints = np.concatenate([dcol, 0.5 * (dsets[0] + dsets[1])])
         out, mids = [], []
-        skip = self._points_skip()
         for k, (a_, b_, g_) in enumerate(self.sets):
-            pts, dpts = (points, dpoints) if k < 2 else (self.colloc0, dcol)
+            pts, dpts = (self.points, dpoints) if k < 2 else (self.colloc0, dcol)
             _, vd = segment_velocities_jvp(pts, a_, b_, g_, rel.core, rel.mirror, dpts, dsets[3 * k],
-                                           dsets[3 * k + 1], dsets[3 * k + 2], skip=skip if k == 0 else None)
+                                           dsets[3 * k + 1], dsets[3 * k + 2],
+                                           skip=self.points_skip if k == 0 else None)
             out.append(vd[:self.n_g])
             if k < 2:
                 mids.append(vd[self.n_g:])

@@ -26,7 +26,7 @@ from scipy.special import hankel2
 
 from flapshell.aero.biot_savart import segment_velocities
 from flapshell.aero.lattice import QUARTER_PANEL
-from flapshell.aero.march import march
+from flapshell.aero.march import march, step_fraction
 from flapshell.aero.uvlm import AeroParams
 from flapshell.verification.records import Record
 
@@ -225,7 +225,7 @@ def _root_section_loads(motion, force_method: str, nc: int, ns: int, half_span: 
     edge, a number that fraction of U dt).
     """
     chord, U = 1.0, 1.0
-    te = QUARTER_PANEL if shedding_fraction is None else shedding_fraction * U * dt / (chord / nc)
+    te = QUARTER_PANEL if shedding_fraction is None else step_fraction(shedding_fraction, U, dt, chord / nc)
     prm = AeroParams(v_inf=np.array([U, 0.0, 0.0]), rho=1.0, core=CORE, n_free=0, force_method=force_method,
                      te_fraction=te)
     h = march(motion, n, dt, prm, ns)
