@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
@@ -50,6 +51,7 @@ from flapshell.aero.lattice import lattice_segments, n_spanwise_segments, panel_
 from flapshell.aero.uvlm import ring_incidence
 from flapshell.kinematics import beta, beta_dot, rotation_x
 from flapshell.sensitivity.relations import CHAIN_INPUTS, CHAIN_OUTPUTS, CHAIN_Y, StepConstants, StepRelations
+from flapshell.structure.newton import NewtonFactor
 from flapshell.structure.residuals import dynamic_tangents
 
 
@@ -103,6 +105,13 @@ class AdjointConvergenceError(RuntimeError):
                          f"residual {residual:.2e} after {iterations} GMRES iterations "
                          f"(tolerance {tol:.0e})")
         self.step, self.residual, self.iterations, self.tol = step, residual, iterations, tol
+
+
+def _on_device(*arrays) -> tuple:
+    """The arrays as float64 JAX arrays, moved in one transfer (half the cost of one
+    ``jnp.asarray`` per array, about 0.15 ms each).
+    """
+    return tuple(jax.device_put([np.asarray(z, dtype=float) for z in arrays]))
 
 
 # ------------------------------------------------------------------ one converged step
@@ -206,15 +215,14 @@ class StepLinearization:
         # The arrays that every product of the step reads are JAX arrays, moved to the device
         # once: a NumPy argument of a jitted product is copied at every call, and the GMRES
         # solves call the products some twenty times per step and function.
-        self.c = StepConstants(*(jnp.asarray(z, dtype=float) for z in (R, om_in, frame.rates(t)[0], colloc0,
-                                                                       grad_v, grad_w, om_f, omd_f, self.mid0,
-                                                                       grad_m)))
+        self.c = StepConstants(*_on_device(R, om_in, frame.rates(t)[0], colloc0, grad_v, grad_w, om_f, omd_f,
+                                           self.mid0, grad_m))
         if r >= 1:
             w0, g0 = wake.nodes[0], wake.strengths[0]
         else:  # no wake yet: zero-strength placeholders (their cotangents are discarded)
             w0, g0 = geom.corners[-1] + np.array([1.0, 0.0, 0.0]) * rel.dt, np.zeros(ns)
         # near-field segment sets and their velocities at the collocation points
-        self.near_prim = tuple(jnp.asarray(z, dtype=float) for z in (geom.corners, s.gamma, w0, g0))
+        self.near_prim = _on_device(geom.corners, s.gamma, w0, g0)
         sets = [np.asarray(z) for z in rel.near_sets_eval(*self.near_prim)]
         self.sets = [tuple(sets[3 * k:3 * k + 3]) for k in range(3)]
         v_near = [segment_velocities(colloc0, a_, b_, g_, core, mirror) for a_, b_, g_ in self.sets]
@@ -226,19 +234,18 @@ class StepLinearization:
         self.points_skip = np.concatenate([np.full(colloc0.shape[0], -1), mid_skip]) if mid_skip.size else None
         m_near = [segment_velocities(self.mid0, a_, b_, g_, core, mirror, skip=mid_skip if k == 0 else None)
                   if rel.kutta_joukowski else np.zeros((0, 3)) for k, (a_, b_, g_) in enumerate(self.sets[:2])]
-        self.prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0,
-                                                                 g0, v_far, w_far, *v_near, m_far, *m_near))
-        self.thickness = jnp.asarray(thickness, dtype=float)
-        self.u, self.v = jnp.asarray(s.u, dtype=float), jnp.asarray(s.v, dtype=float)
-        self.res_prim = tuple(jnp.asarray(z, dtype=float) for z in (s.u, sp_.u, sp_.v, sp_.a, thickness,
-                                                                     s.loads_body, sp_.loads_body))
+        self.prim = _on_device(s.u, s.gamma, sp_.u, sp_.v, sp_.a, sp_.gamma, w0, g0, v_far, w_far, *v_near, m_far,
+                               *m_near)
+        self.thickness, self.u, self.v = _on_device(thickness, s.u, s.v)
+        self.res_prim = _on_device(s.u, sp_.u, sp_.v, sp_.a, thickness, s.loads_body, sp_.loads_body)
         # factorizations: structural Newton matrix dR_s/du (loads fixed) and the wing influence C1
         coef = jnp.array([*rel.gp, rel.dt, model.damping_alpha])
         kt_e = dynamic_tangents(model.data, model.tri_jax, np.asarray(s.u), np.asarray(sp_.u),
                                            np.asarray(sp_.v), np.asarray(sp_.a), np.asarray(thickness), coef,
                                            np.asarray(om_f), np.asarray(omd_f), rel.offset)
         self.K = model.pattern.assemble(kt_e).tocsc()
-        self.K_lu = spla.splu(self.K)
+        # a preconditioner: the forward's fast factorization, its backward error checked once
+        self.K_lu = NewtonFactor(self.K, check_every=False)
         a_w, b_w = self.sets[0][0], self.sets[0][1]
         C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ ring_incidence(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)

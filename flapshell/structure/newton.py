@@ -117,13 +117,17 @@ class NewtonFactor:
     factorization fails, the matrix is refactored with the default (partial pivoting) and the
     solve repeated, so an indefinite or strongly non-symmetric matrix (follower-load
     Jacobians) gets the robust factorization.
+
+    ``check_every`` False checks only the first solve (a preconditioner, whose solves need not
+    be exact: the adjoint's GMRES, which checks its own residual).
     """
 
     _BACKWARD_TOL = 1e-13
 
-    def __init__(self, kt):
+    def __init__(self, kt, check_every: bool = True):
         self.kt = kt
         self.checked = False
+        self.check_every = check_every
         self.k_norm = spla.norm(kt, np.inf)
         try:
             self.lu = spla.splu(kt, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
@@ -135,19 +139,23 @@ class NewtonFactor:
         self.lu = spla.splu(self.kt)
         self.checked = True
 
-    def solve(self, r):
-        """The solution x of K x = r; above the backward-error bound, refactored with partial
-        pivoting and solved again (class docstring).
+    def solve(self, r, trans: str = "N"):
+        """The solution x of K x = r (``trans`` "T": K^T x = r); above the backward-error
+        bound, refactored with partial pivoting and solved again (class docstring).
         """
-        x = self.lu.solve(r)
+        x = self.lu.solve(r, trans=trans)
         if not self.checked:
-            scale = self.k_norm * np.max(np.abs(x)) + np.max(np.abs(r))
-            err = np.max(np.abs(self.kt @ x - r))
+            k_norm = spla.norm(self.kt, 1) if trans == "T" else self.k_norm  # ||K^T||_inf = ||K||_1
+            scale = k_norm * np.max(np.abs(x)) + np.max(np.abs(r))
+            kx = self.kt.T @ x if trans == "T" else self.kt @ x
+            err = np.max(np.abs(kx - r))
             if not (err <= self._BACKWARD_TOL * scale):
                 log.debug("diagonal-pivot LU backward error %.1e > %.0e: refactoring with partial pivoting",
                           err / scale if scale > 0 else np.inf, self._BACKWARD_TOL)
                 self._fallback()
-                x = self.lu.solve(r)
+                x = self.lu.solve(r, trans=trans)
+            elif not self.check_every:
+                self.checked = True
         return x
 
 
