@@ -275,7 +275,6 @@ class StepLinearization:
 
     def _gmres(self, matvec, precond, rhs, stats: SolveStats, x0=None):
         n = rhs.size
-        A = spla.LinearOperator((n, n), matvec=matvec, dtype=float)
         M = spla.LinearOperator((n, n), matvec=precond, dtype=float)
         count = [0]
         norm_b = float(np.linalg.norm(rhs))
@@ -287,9 +286,18 @@ class StepLinearization:
         def cb(_):
             count[0] += 1
 
+        last = [None, None]  # the last product's argument and value
+
+        def product(z):
+            last[0], last[1] = z.copy(), matvec(z)
+            return last[1]
+
+        A = spla.LinearOperator((n, n), matvec=product, dtype=float)
         x, info = spla.gmres(A, rhs, x0=x0, rtol=self.tol, atol=0.0, restart=40, maxiter=3, M=M, callback=cb,
                              callback_type="pr_norm")
-        res = float(np.linalg.norm(matvec(x) - rhs)) / norm_b
+        # GMRES ends with the product at its solution (its true-residual test): reused, not repeated
+        ax = last[1] if last[0] is not None and np.array_equal(last[0], x) else matvec(x)
+        res = float(np.linalg.norm(ax - rhs)) / norm_b
         if info != 0 and res > 10 * self.tol:
             raise AdjointConvergenceError(self.i, res, count[0], self.tol)
         stats.iterations.append(count[0])
