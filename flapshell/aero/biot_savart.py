@@ -915,23 +915,38 @@ def segment_velocities_vjp_sets(points, a, b, gamma, core: float, mirror: bool, 
     (n_seg, 3), gamma (n_seg,), v_bar (k, n_points, 3), member (k, n_seg); ``skip`` as in
     :func:`segment_velocities` (for every set). Returns as :func:`segment_velocities_vjp`.
     """
-    points = _as_points(points, "points")
-    a, b = _as_points(a, "a"), _as_points(b, "b")
-    n_p, n_s = points.shape[0], a.shape[0]
-    gamma = _as_shape(gamma, (n_s,), "gamma")
-    v_bar = np.ascontiguousarray(v_bar, dtype=np.float64)
-    n_k = v_bar.shape[0]
-    v_bar = _as_shape(v_bar, (n_k, n_p, 3), "v_bar")
-    member = _as_shape(member, (n_k, n_s), "member")
-    points_bar = np.zeros((n_p, 3))
-    if not (n_s and n_p):
-        return points_bar, np.zeros((n_s, 3)), np.zeros((n_s, 3)), np.zeros(n_s)
-    n_chunks = _reduction_chunks(n_p)
-    seg_bar = np.zeros((n_chunks, n_s, 7))
-    _velocities_vjp_sets_kernel(points, a, b, gamma, float(core) ** 2, bool(mirror), v_bar, member, n_chunks,
-                                *_skip_lists(skip, n_p, n_s), points_bar, seg_bar)
-    seg = seg_bar.sum(axis=0)
-    return points_bar, np.ascontiguousarray(seg[:, 0:3]), np.ascontiguousarray(seg[:, 3:6]), seg[:, 6].copy()
+    return SetsVJP(points, a, b, gamma, core, mirror, member, skip)(v_bar)
+
+
+class SetsVJP:
+    """:func:`segment_velocities_vjp_sets` of fixed points, segments, sets and skips, its
+    arguments checked once: a linear map of the cotangents ``v_bar`` (k, n_points, 3), called
+    many times with the same geometry (the adjoint's GMRES products).
+    """
+
+    def __init__(self, points, a, b, gamma, core: float, mirror: bool, member, skip=None):
+        self.points = _as_points(points, "points")
+        self.a, self.b = _as_points(a, "a"), _as_points(b, "b")
+        n_p, n_s = self.points.shape[0], self.a.shape[0]
+        self.gamma = _as_shape(gamma, (n_s,), "gamma")
+        member = np.ascontiguousarray(member, dtype=np.float64)
+        self.member = _as_shape(member, (member.shape[0], n_s), "member")
+        self.eps2, self.mirror = float(core) ** 2, bool(mirror)
+        self.skip_lists = _skip_lists(skip, n_p, n_s)
+        self.n_chunks = _reduction_chunks(n_p)
+
+    def __call__(self, v_bar) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(points_bar (n_points, 3), a_bar, b_bar (n_seg, 3), gamma_bar (n_seg,))."""
+        n_p, n_s = self.points.shape[0], self.a.shape[0]
+        v_bar = _as_shape(v_bar, (self.member.shape[0], n_p, 3), "v_bar")
+        points_bar = np.zeros((n_p, 3))
+        if not (n_s and n_p):
+            return points_bar, np.zeros((n_s, 3)), np.zeros((n_s, 3)), np.zeros(n_s)
+        seg_bar = np.zeros((self.n_chunks, n_s, 7))
+        _velocities_vjp_sets_kernel(self.points, self.a, self.b, self.gamma, self.eps2, self.mirror, v_bar,
+                                    self.member, self.n_chunks, *self.skip_lists, points_bar, seg_bar)
+        seg = seg_bar.sum(axis=0)
+        return points_bar, np.ascontiguousarray(seg[:, 0:3]), np.ascontiguousarray(seg[:, 3:6]), seg[:, 6].copy()
 
 
 def segment_normal_influence_vjp(points, normals, a, b, core: float, mirror: bool,

@@ -40,11 +40,11 @@ import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
 from flapshell.aero.biot_savart import (
+    SetsVJP,
     segment_normal_influence,
     segment_velocities,
     segment_velocities_jvp,
     segment_velocities_vjp,
-    segment_velocities_vjp_sets,
     segment_velocity_gradients,
 )
 from flapshell.aero.lattice import lattice_segments, n_spanwise_segments, panel_geometry, segment_strengths
@@ -244,6 +244,7 @@ class StepLinearization:
                                            np.asarray(sp_.v), np.asarray(sp_.a), np.asarray(thickness), coef,
                                            np.asarray(om_f), np.asarray(omd_f), rel.offset)
         self.K = model.pattern.assemble(kt_e).tocsc()
+        self.K_T = self.K.T.tocsr()  # for the transposed products (a CSC's .T per product costs 0.1 ms)
         # a preconditioner: the forward's fast factorization, its backward error checked once
         self.K_lu = NewtonFactor(self.K, check_every=False)
         a_w, b_w = self.sets[0][0], self.sets[0][1]
@@ -262,6 +263,7 @@ class StepLinearization:
         member[2, n_sp:n_w] = 1.0
         member[2, n_w + ns:] = 1.0
         self.member = member
+        self.union_vjp = SetsVJP(self.points, *self.union, core, mirror, member, self.points_skip)
         self.n_loc = min(cfg.aero.n_free_wake + 1, r + 1)
         self.n_free, self.n_g = model.n_free, nc * ns
         self.af = af
@@ -320,18 +322,14 @@ class StepLinearization:
         if n_m:
             v_w, v_n = np.concatenate([v_w, m_w]), np.concatenate([v_n, m_n])
             w_n = np.concatenate([w_n, np.zeros((n_m, 3))])
-        p_bar, ab, bb, gb = segment_velocities_vjp_sets(self.points, self.union[0], self.union[1], self.union[2],
-                                                        rel.core, rel.mirror, np.stack([v_w, v_n, w_n]), self.member,
-                                                        self.points_skip)
+        p_bar, ab, bb, gb = self.union_vjp(np.stack([v_w, v_n, w_n]))
         n_w = self.a_w.shape[0]
         if n_m:
             half = 0.5 * p_bar[self.n_g:]
             ab[:n_w] += half
             bb[:n_w] += half
             p_bar = p_bar[:self.n_g]
-        zeros = [np.zeros_like(x) for x in self.sets[2]]
-        set_bars = (ab[:n_w], bb[:n_w], gb[:n_w], ab[n_w:], bb[n_w:], gb[n_w:], *zeros)
-        u_b, gam_b, w0_b, g0_b = rel.near_field_vjp(self.near_prim, self.u, self.c, set_bars, p_bar)
+        u_b, gam_b, w0_b, g0_b = rel.near_field_vjp(self.near_prim, self.u, self.c, (ab, bb, gb), p_bar)
         return np.asarray(u_b), np.asarray(gam_b), np.asarray(w0_b), np.asarray(g0_b)
 
     def _near_jvp(self, du, dgam, dw0, dg0):
@@ -360,7 +358,7 @@ class StepLinearization:
         cot_f = np.asarray(-(1.0 - self.af) * self._full(lam_s)[:, :3])
         bu, bg, *vbars = self.rel.chain_vjp_y(self.prim, self.c, np.asarray(lam_a), cot_f)  # CHAIN_Y
         nu, ng, _, _ = self._near_vjp(vbars)
-        out_u = self.K.T @ lam_s + self.model.to_free(np.asarray(bu) + nu)
+        out_u = self.K_T @ lam_s + self.model.to_free(np.asarray(bu) + nu)
         return np.concatenate([out_u, (np.asarray(bg) + ng).ravel()])
 
     def _precond_T(self, z):

@@ -226,13 +226,19 @@ class StepRelations:
         _, f = jax.vjp(fn, *(prim[k] for k in CHAIN_Y))
         return f((cot_ra, cot_f))
 
-    def _near_field_vjp(self, near_prim, u, c, set_bars, colloc_bar):
-        """Cotangents of (u, gamma, w0, g0) from those of the near-field segment sets and of the
-        collocation points: the transposes of ``near_sets`` and ``geometry`` in one product.
+    def _near_field_vjp(self, near_prim, u, c, union_bars, colloc_bar):
+        """Cotangents of (u, gamma, w0, g0) from those of the union of the wing and near sets
+        (a, b, gamma: the wing's segments first; the streamwise set is made of theirs, so its
+        cotangents are on them) and of the collocation points: the transposes of ``near_sets``
+        and ``geometry`` in one product.
 
         The wing segments' midpoints are functions of the wing set's end points, so their
         cotangents arrive on those.
         """
+        n_w = n_spanwise_segments(self.nc, self.ns) + self.nc * (self.ns + 1)  # the wing's segments
+        stream = jax.eval_shape(self.near_sets, *near_prim)[6:]
+        set_bars = tuple(x[:n_w] for x in union_bars) + tuple(x[n_w:] for x in union_bars) + tuple(
+            jnp.zeros(z.shape) for z in stream)
         corners_bar, gamma_bar, w0_bar, g0_bar = jax.vjp(self.near_sets, *near_prim)[1](set_bars)
         u_bar = jax.vjp(lambda uu: self.geometry(uu, c), u)[1]((colloc_bar, corners_bar))[0]
         return u_bar, gamma_bar, w0_bar, g0_bar
