@@ -254,7 +254,7 @@ class StepLinearization:
         # all segments (wing + wake) that the wake advance sees, built once per step
         self.adv_segs = (np.concatenate([a_w, wa]), np.concatenate([b_w, wb]), np.concatenate([self.g_wing, wg]))
         # union of the wing and near sets, with the membership of the three sets (for _near_vjp)
-        self.union = tuple(np.concatenate([self.sets[0][k], self.sets[1][k]]) for k in range(3))
+        union = tuple(np.concatenate([self.sets[0][k], self.sets[1][k]]) for k in range(3))
         n_w, n_n = a_w.shape[0], self.sets[1][0].shape[0]
         n_sp = n_spanwise_segments(nc, ns)
         member = np.zeros((3, n_w + n_n))
@@ -262,8 +262,7 @@ class StepLinearization:
         member[1, n_w:] = 1.0
         member[2, n_sp:n_w] = 1.0
         member[2, n_w + ns:] = 1.0
-        self.member = member
-        self.union_vjp = SetsVJP(self.points, *self.union, core, mirror, member, self.points_skip)
+        self.union_vjp = SetsVJP(self.points, *union, core, mirror, member, self.points_skip)
         self.n_loc = min(cfg.aero.n_free_wake + 1, r + 1)
         self.n_free, self.n_g = model.n_free, nc * ns
         self.af = af
