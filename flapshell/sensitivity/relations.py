@@ -236,10 +236,9 @@ class StepRelations:
         cotangents arrive on those.
         """
         n_w = n_spanwise_segments(self.nc, self.ns) + self.nc * (self.ns + 1)  # the wing's segments
-        stream = jax.eval_shape(self.near_sets, *near_prim)[6:]
-        set_bars = tuple(x[:n_w] for x in union_bars) + tuple(x[n_w:] for x in union_bars) + tuple(
-            jnp.zeros(z.shape) for z in stream)
-        corners_bar, gamma_bar, w0_bar, g0_bar = jax.vjp(self.near_sets, *near_prim)[1](set_bars)
+        set_bars = tuple(x[:n_w] for x in union_bars) + tuple(x[n_w:] for x in union_bars)
+        wing_and_near = jax.vjp(lambda *p: self.near_sets(*p)[:6], *near_prim)[1]
+        corners_bar, gamma_bar, w0_bar, g0_bar = wing_and_near(set_bars)
         u_bar = jax.vjp(lambda uu: self.geometry(uu, c), u)[1]((colloc_bar, corners_bar))[0]
         return u_bar, gamma_bar, w0_bar, g0_bar
 
