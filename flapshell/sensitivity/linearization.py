@@ -24,8 +24,9 @@ How the relations are split
   which sees all segments.
 
 Each step's coupled linear system (structure and vortex lattice; transposed for the adjoint)
-is solved by GMRES preconditioned with the two factorized diagonal blocks (the structural
-Newton matrix K_eff and the wing influence matrix C1).
+is solved by GMRES preconditioned by a block Gauss-Seidel sweep over the two factorized
+diagonal blocks (the structural Newton matrix K_eff and the wing influence matrix C1) with
+the panel-local part of the coupling block dR_a/du (:meth:`StepLinearization._precond`).
 """
 
 from __future__ import annotations
@@ -361,9 +362,11 @@ class StepLinearization:
         return np.concatenate([out_u, (np.asarray(bg) + ng).ravel()])
 
     def _precond_T(self, z):
+        """Transpose of :meth:`_precond`: lam_a = C1^-T z_a, then lam_s = K^-T (z_s - A~^T lam_a)."""
         zs, za = self._split(z)
-        return np.concatenate([self.K_lu.solve(zs, trans="T"),
-                               sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)])
+        lam_a = sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)
+        bu = self.model.to_free(np.asarray(self.rel.aero_u_vjp(self.prim, self.c, lam_a)))
+        return np.concatenate([self.K_lu.solve(zs - bu, trans="T"), lam_a])
 
     def _chain_full_vjp(self, cot):
         """Cotangents of every chain input, the near-field sums folded back into u, gamma, w0, g0."""
@@ -485,8 +488,15 @@ class StepLinearization:
         return np.concatenate([out_s, np.asarray(out[0])])
 
     def _precond(self, z):
+        """Block Gauss-Seidel preconditioner of the step system [[K, B], [A, C1]] (rows R_s,
+        R_a; columns u, gamma): x_u = K^-1 z_s, then x_gamma = C1^-1 (z_a - A~ x_u), with A~
+        the part of A = dR_a/du that the panel-local chain carries (geometry, surface velocity,
+        far-wake gradient; the near-field sums' dependence on the geometry left out).
+        """
         zs, za = self._split(z)
-        return np.concatenate([self.K_lu.solve(zs), sla.lu_solve(self.C1_lu, za, check_finite=False)])
+        xs = self.K_lu.solve(zs)
+        ra = np.asarray(self.rel.aero_u_jvp(self.prim, self.c, self._full(xs)))
+        return np.concatenate([xs, sla.lu_solve(self.C1_lu, za - ra, check_finite=False)])
 
     def _far_jvp(self, W_dot, Gw_dot, mask, points=None):
         ns = self.rel.ns

@@ -125,6 +125,8 @@ class StepRelations:
         self.geometry_jvp = jax.jit(lambda u, c, du: jax.jvp(lambda uu: self.geometry(uu, c), (u,), (du,))[1])
         self.near_sets_eval = jax.jit(self.near_sets)
         self.near_field_vjp = jax.jit(self._near_field_vjp)
+        self.aero_u_vjp = jax.jit(self._aero_u_vjp)
+        self.aero_u_jvp = jax.jit(self._aero_u_jvp)
         self.residual_vjp = jax.jit(self._residual_vjp)
         self.residual_jvp = jax.jit(self._residual_jvp)
         self.quantities_vjp = jax.jit(self._quantities_vjp)
@@ -225,6 +227,20 @@ class StepRelations:
             return self.chain(*p, c)[:2]
         _, f = jax.vjp(fn, *(prim[k] for k in CHAIN_Y))
         return f((cot_ra, cot_f))
+
+    def _aero_u(self, prim, c):
+        """R_a as a function of u alone, the near-field sums held at their values (the
+        dependence through the panel geometry, the surface velocity and the far wake's gradient).
+        """
+        return lambda u: self.chain(u, *prim[1:], c)[0]
+
+    def _aero_u_vjp(self, prim, c, cot_ra):
+        """Cotangent of u from one of R_a through :meth:`_aero_u` (the adjoint's preconditioner)."""
+        return jax.vjp(self._aero_u(prim, c), prim[0])[1](cot_ra)[0]
+
+    def _aero_u_jvp(self, prim, c, du):
+        """Tangent of R_a from one of u through :meth:`_aero_u` (the direct method's preconditioner)."""
+        return jax.jvp(self._aero_u(prim, c), (prim[0],), (du,))[1]
 
     def _near_field_vjp(self, near_prim, u, c, union_bars, colloc_bar):
         """Cotangents of (u, gamma, w0, g0) from those of the union of the wing and near sets

@@ -91,3 +91,21 @@ def transpose_pair(lin, rng, model, nc, ns) -> tuple[float, float]:
         getattr(w, k) * getattr(q, k) for k in ("power", "SE", "KE", "PD"))
     rhs = sum(np.sum(a * b) for a, b in zip(prev_bar, sdot, strict=True)) + float(t_bar @ tdot)
     return lhs, rhs
+
+
+def test_step_preconditioners_are_transposes(coarse_run):
+    """<P^-T z, w> = <z, P^-1 w>: the adjoint's block Gauss-Seidel preconditioner is the
+    transpose of the direct method's (dot-product test on seeded random vectors), and it
+    differs from the block diagonal one (the coupling block is in it).
+    """
+    run, rel = coarse_run["run"], coarse_run["relations"]
+    cfg = run.config
+    rng = np.random.default_rng(3)
+    for i in (2, cfg.time.n_steps):
+        lin = StepLinearization(rel, run, i, run.model.thickness, cfg, 1e-10)
+        n = lin.n_free + lin.n_g
+        z, w = rng.standard_normal(n), rng.standard_normal(n)
+        pz, pw = lin._precond_T(z), lin._precond(w)
+        assert np.dot(pz, w) == pytest.approx(np.dot(z, pw), rel=1e-12)
+        diagonal = lin.K_lu.solve(z[:lin.n_free], trans="T")
+        assert np.max(np.abs(pz[:lin.n_free] - diagonal)) > 1e-6 * np.max(np.abs(diagonal))
