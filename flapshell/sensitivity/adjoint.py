@@ -20,7 +20,8 @@ by the quotient rule (:mod:`~flapshell.sensitivity.evaluate`), and the mass
 Both solve, at every step, the coupled linear system of the step (structure and vortex
 lattice; transposed for the adjoint) by GMRES preconditioned by a block Gauss-Seidel sweep
 over the two factorized diagonal blocks (the structural Newton matrix K_eff and the wing
-influence matrix C1; :meth:`StepLinearization._precond`), to a relative residual ``tol`` (default 1e-10); the iteration counts are reported.
+influence matrix C1; :meth:`StepLinearization._precond`), to a relative residual ``tol``
+(default 1e-10); the iteration counts are reported.
 """
 
 from __future__ import annotations
