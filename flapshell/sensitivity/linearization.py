@@ -251,6 +251,9 @@ class StepLinearization:
         a_w, b_w = self.sets[0][0], self.sets[0][1]
         C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ ring_incidence(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)
+        # the preconditioners' coupling block: dR_a/du through the panel-local chain, on the
+        # free DOFs (nc ns, n_free), formed once per step (_precond)
+        self.A_u = np.ascontiguousarray(rel.aero_u_jacobian(self.prim, self.c)[:, model.free])
         self.a_w, self.b_w, self.g_wing = a_w, b_w, self.sets[0][2]
         # all segments (wing + wake) that the wake advance sees, built once per step
         self.adv_segs = (np.concatenate([a_w, wa]), np.concatenate([b_w, wb]), np.concatenate([self.g_wing, wg]))
@@ -365,8 +368,7 @@ class StepLinearization:
         """Transpose of :meth:`_precond`: lam_a = C1^-T z_a, then lam_s = K^-T (z_s - A~^T lam_a)."""
         zs, za = self._split(z)
         lam_a = sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)
-        bu = self.model.to_free(np.asarray(self.rel.aero_u_vjp(self.prim, self.c, lam_a)))
-        return np.concatenate([self.K_lu.solve(zs - bu, trans="T"), lam_a])
+        return np.concatenate([self.K_lu.solve(zs - self.A_u.T @ lam_a, trans="T"), lam_a])
 
     def _chain_full_vjp(self, cot):
         """Cotangents of every chain input, the near-field sums folded back into u, gamma, w0, g0."""
@@ -490,13 +492,12 @@ class StepLinearization:
     def _precond(self, z):
         """Block Gauss-Seidel preconditioner of the step system [[K, B], [A, C1]] (rows R_s,
         R_a; columns u, gamma): x_u = K^-1 z_s, then x_gamma = C1^-1 (z_a - A~ x_u), with A~
-        the part of A = dR_a/du that the panel-local chain carries (geometry, surface velocity,
-        far-wake gradient; the near-field sums' dependence on the geometry left out).
+        (``A_u``) the part of A = dR_a/du that the panel-local chain carries (geometry, surface
+        velocity, far-wake gradient; the near-field sums' dependence on the geometry left out).
         """
         zs, za = self._split(z)
         xs = self.K_lu.solve(zs)
-        ra = np.asarray(self.rel.aero_u_jvp(self.prim, self.c, self._full(xs)))
-        return np.concatenate([xs, sla.lu_solve(self.C1_lu, za - ra, check_finite=False)])
+        return np.concatenate([xs, sla.lu_solve(self.C1_lu, za - self.A_u @ xs, check_finite=False)])
 
     def _far_jvp(self, W_dot, Gw_dot, mask, points=None):
         ns = self.rel.ns

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from flapshell.aero.lattice import (
     QUARTER_PANEL,
@@ -125,8 +126,8 @@ class StepRelations:
         self.geometry_jvp = jax.jit(lambda u, c, du: jax.jvp(lambda uu: self.geometry(uu, c), (u,), (du,))[1])
         self.near_sets_eval = jax.jit(self.near_sets)
         self.near_field_vjp = jax.jit(self._near_field_vjp)
-        self.aero_u_vjp = jax.jit(self._aero_u_vjp)
-        self.aero_u_jvp = jax.jit(self._aero_u_jvp)
+        self.aero_u_columns = jax.jit(self._aero_u_columns)
+        self._jacobian_index = None
         self.residual_vjp = jax.jit(self._residual_vjp)
         self.residual_jvp = jax.jit(self._residual_jvp)
         self.quantities_vjp = jax.jit(self._quantities_vjp)
@@ -229,18 +230,56 @@ class StepRelations:
         return f((cot_ra, cot_f))
 
     def _aero_u(self, prim, c):
-        """R_a as a function of u alone, the near-field sums held at their values (the
-        dependence through the panel geometry, the surface velocity and the far wake's gradient).
+        """R_a as a function of u alone, the near-field sums held at their values: the
+        dependence through the panel geometry, the surface velocity and the far wake's
+        gradient (the step preconditioners' coupling block, :meth:`aero_u_jacobian`).
         """
         return lambda u: self.chain(u, *prim[1:], c)[0]
 
-    def _aero_u_vjp(self, prim, c, cot_ra):
-        """Cotangent of u from one of R_a through :meth:`_aero_u` (the adjoint's preconditioner)."""
-        return jax.vjp(self._aero_u(prim, c), prim[0])[1](cot_ra)[0]
+    def _node_colours(self) -> np.ndarray:
+        """(n_nodes,) colour 0-3 of each lattice node, (i mod 2, j mod 2) on the (nc+1, ns+1)
+        node grid: the four corners of a panel have four colours.
+        """
+        i, j = np.meshgrid(np.arange(self.nc + 1), np.arange(self.ns + 1), indexing="ij")
+        return (2 * (i % 2) + j % 2).ravel()
 
-    def _aero_u_jvp(self, prim, c, du):
-        """Tangent of R_a from one of u through :meth:`_aero_u` (the direct method's preconditioner)."""
-        return jax.jvp(self._aero_u(prim, c), (prim[0],), (du,))[1]
+    def _aero_u_columns(self, prim, c):
+        """(12, nc ns) products of the Jacobian of :meth:`_aero_u` with the 12 seeds (colour
+        k, translation d): the sum of its columns (node n of colour k, DOF d)."""
+        colours = self._node_colours()
+        u = prim[0]
+        seeds = np.zeros((12,) + tuple(u.shape))
+        for k in range(4):
+            for d in range(3):
+                seeds[3 * k + d, colours == k, d] = 1.0
+        f = self._aero_u(prim, c)
+        return jax.vmap(lambda t: jax.jvp(f, (u,), (t,))[1])(jnp.asarray(seeds))
+
+    def aero_u_jacobian(self, prim, c) -> np.ndarray:
+        """(nc ns, n_nodes * 6) Jacobian of :meth:`_aero_u`, dense, from 12 forward products.
+
+        Row p (panel (i, j)) of R_a depends on the translations of the panel's four corner
+        nodes only (its normal, collocation point and their velocities), and those have four
+        colours (:meth:`_node_colours`), so each seed's product holds one corner's column per
+        row; the rotations do not enter.
+        """
+        nc, ns = self.nc, self.ns
+        if self._jacobian_index is None:
+            colours = self._node_colours()
+            i, j = np.meshgrid(np.arange(nc), np.arange(ns), indexing="ij")
+            rows, cols, seeds = [], [], []
+            for di in (0, 1):
+                for dj in (0, 1):
+                    node = ((i + di) * (ns + 1) + j + dj).ravel()
+                    for d in range(3):
+                        rows.append(np.arange(nc * ns))
+                        cols.append(6 * node + d)
+                        seeds.append(3 * colours[node] + d)
+            self._jacobian_index = tuple(np.concatenate(x) for x in (rows, cols, seeds))
+        rows, cols, seeds = self._jacobian_index
+        A = np.zeros((nc * ns, (nc + 1) * (ns + 1) * 6))
+        A[rows, cols] = np.asarray(self.aero_u_columns(prim, c))[seeds, rows]
+        return A
 
     def _near_field_vjp(self, near_prim, u, c, union_bars, colloc_bar):
         """Cotangents of (u, gamma, w0, g0) from those of the union of the wing and near sets

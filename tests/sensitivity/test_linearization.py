@@ -93,6 +93,22 @@ def transpose_pair(lin, rng, model, nc, ns) -> tuple[float, float]:
     return lhs, rhs
 
 
+def test_coloured_coupling_block_equals_the_reverse_mode_jacobian(coarse_run):
+    """The preconditioners' dR_a/du from 12 coloured forward products equals jax.jacrev's
+    (the claim that a panel's row sees only its four corners' translations).
+    """
+    import jax
+
+    run, rel = coarse_run["run"], coarse_run["relations"]
+    cfg = run.config
+    for i in (1, cfg.time.n_steps):
+        lin = StepLinearization(rel, run, i, run.model.thickness, cfg, 1e-10)
+        ref = np.asarray(jax.jacrev(rel._aero_u(lin.prim, lin.c))(lin.prim[0])).reshape(rel.nc * rel.ns, -1)
+        got = rel.aero_u_jacobian(lin.prim, lin.c)
+        assert np.max(np.abs(ref)) > 0.0
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * np.max(np.abs(ref)))
+
+
 def test_step_preconditioners_are_transposes(coarse_run):
     """<P^-T z, w> = <z, P^-1 w>: the adjoint's block Gauss-Seidel preconditioner is the
     transpose of the direct method's (dot-product test on seeded random vectors), and it
