@@ -245,7 +245,8 @@ class StepRelations:
 
     def _aero_u_columns(self, prim, c):
         """(12, nc ns) products of the Jacobian of :meth:`_aero_u` with the 12 seeds (colour
-        k, translation d): the sum of its columns (node n of colour k, DOF d)."""
+        k, translation d): the sum of its columns (node n of colour k, DOF d).
+        """
         colours = self._node_colours()
         u = prim[0]
         seeds = np.zeros((12,) + tuple(u.shape))
