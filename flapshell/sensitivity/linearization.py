@@ -252,8 +252,9 @@ class StepLinearization:
         C1 = segment_normal_influence(colloc0, normals, a_w, b_w, core, mirror) @ ring_incidence(nc, ns)
         self.C1_lu = sla.lu_factor(C1, check_finite=False)
         # the preconditioners' coupling block: dR_a/du through the panel-local chain, on the
-        # free DOFs (nc ns, n_free), formed once per step (_precond)
-        self.A_u = np.ascontiguousarray(rel.aero_u_jacobian(self.prim, self.c)[:, model.free])
+        # free DOFs (nc ns, n_free, sparse), formed once per step (_precond)
+        self.A_u = rel.aero_u_jacobian(self.prim, self.c)[:, model.free].tocsr()
+        self.A_u_T = self.A_u.T.tocsr()
         self.a_w, self.b_w, self.g_wing = a_w, b_w, self.sets[0][2]
         # all segments (wing + wake) that the wake advance sees, built once per step
         self.adv_segs = (np.concatenate([a_w, wa]), np.concatenate([b_w, wb]), np.concatenate([self.g_wing, wg]))
@@ -368,7 +369,7 @@ class StepLinearization:
         """Transpose of :meth:`_precond`: lam_a = C1^-T z_a, then lam_s = K^-T (z_s - A~^T lam_a)."""
         zs, za = self._split(z)
         lam_a = sla.lu_solve(self.C1_lu, za, trans=1, check_finite=False)
-        return np.concatenate([self.K_lu.solve(zs - self.A_u.T @ lam_a, trans="T"), lam_a])
+        return np.concatenate([self.K_lu.solve(zs - self.A_u_T @ lam_a, trans="T"), lam_a])
 
     def _chain_full_vjp(self, cot):
         """Cotangents of every chain input, the near-field sums folded back into u, gamma, w0, g0."""

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.sparse as sp
 
 from flapshell.aero.lattice import (
     QUARTER_PANEL,
@@ -256,8 +257,9 @@ class StepRelations:
         f = self._aero_u(prim, c)
         return jax.vmap(lambda t: jax.jvp(f, (u,), (t,))[1])(jnp.asarray(seeds))
 
-    def aero_u_jacobian(self, prim, c) -> np.ndarray:
-        """(nc ns, n_nodes * 6) Jacobian of :meth:`_aero_u`, dense, from 12 forward products.
+    def aero_u_jacobian(self, prim, c) -> sp.csr_matrix:
+        """(nc ns, n_nodes * 6) Jacobian of :meth:`_aero_u`, sparse (12 entries a row), from 12
+        forward products.
 
         Row p (panel (i, j)) of R_a depends on the translations of the panel's four corner
         nodes only (its normal, collocation point and their velocities), and those have four
@@ -278,9 +280,8 @@ class StepRelations:
                         seeds.append(3 * colours[node] + d)
             self._jacobian_index = tuple(np.concatenate(x) for x in (rows, cols, seeds))
         rows, cols, seeds = self._jacobian_index
-        A = np.zeros((nc * ns, (nc + 1) * (ns + 1) * 6))
-        A[rows, cols] = np.asarray(self.aero_u_columns(prim, c))[seeds, rows]
-        return A
+        values = np.asarray(self.aero_u_columns(prim, c))[seeds, rows]
+        return sp.csr_matrix((values, (rows, cols)), shape=(nc * ns, (nc + 1) * (ns + 1) * 6))
 
     def _near_field_vjp(self, near_prim, u, c, union_bars, colloc_bar):
         """Cotangents of (u, gamma, w0, g0) from those of the union of the wing and near sets

@@ -104,7 +104,7 @@ def test_coloured_coupling_block_equals_the_reverse_mode_jacobian(coarse_run):
     for i in (1, cfg.time.n_steps):
         lin = StepLinearization(rel, run, i, run.model.thickness, cfg, 1e-10)
         ref = np.asarray(jax.jacrev(rel._aero_u(lin.prim, lin.c))(lin.prim[0])).reshape(rel.nc * rel.ns, -1)
-        got = rel.aero_u_jacobian(lin.prim, lin.c)
+        got = rel.aero_u_jacobian(lin.prim, lin.c).toarray()
         assert np.max(np.abs(ref)) > 0.0
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * np.max(np.abs(ref)))
 
