@@ -245,8 +245,8 @@ class StepRelations:
         return (2 * (i % 2) + j % 2).ravel()
 
     def _aero_u_columns(self, prim, c):
-        """(12, nc ns) products of the Jacobian of :meth:`_aero_u` with the 12 seeds (colour
-        k, translation d): the sum of its columns (node n of colour k, DOF d).
+        """(12, nc ns) products of the Jacobian of :meth:`_aero_u` with 12 seeds: seed 3 k + d is
+        1 on translation d of every node of colour k, so its product is the sum of those columns.
         """
         colours = self._node_colours()
         u = prim[0]

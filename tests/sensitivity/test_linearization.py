@@ -7,6 +7,7 @@
   agree to the solve tolerance).
 """
 
+import jax
 import numpy as np
 import pytest
 
@@ -97,8 +98,6 @@ def test_coloured_coupling_block_equals_the_reverse_mode_jacobian(coarse_run):
     """The preconditioners' dR_a/du from 12 coloured forward products equals jax.jacrev's
     (the claim that a panel's row sees only its four corners' translations).
     """
-    import jax
-
     run, rel = coarse_run["run"], coarse_run["relations"]
     cfg = run.config
     for i in (1, cfg.time.n_steps):
