@@ -127,8 +127,8 @@ class StepRelations:
         self.geometry_jvp = jax.jit(lambda u, c, du: jax.jvp(lambda uu: self.geometry(uu, c), (u,), (du,))[1])
         self.near_sets_eval = jax.jit(self.near_sets)
         self.near_field_vjp = jax.jit(self._near_field_vjp)
+        self._seeds, self._jacobian_index = self._coupling_block_pattern()
         self.aero_u_columns = jax.jit(self._aero_u_columns)
-        self._jacobian_index = None
         self.residual_vjp = jax.jit(self._residual_vjp)
         self.residual_jvp = jax.jit(self._residual_jvp)
         self.quantities_vjp = jax.jit(self._quantities_vjp)
@@ -237,25 +237,38 @@ class StepRelations:
         """
         return lambda u: self.chain(u, *prim[1:], c)[0]
 
-    def _node_colours(self) -> np.ndarray:
-        """(n_nodes,) colour 0-3 of each lattice node, (i mod 2, j mod 2) on the (nc+1, ns+1)
-        node grid: the four corners of a panel have four colours.
-        """
-        i, j = np.meshgrid(np.arange(self.nc + 1), np.arange(self.ns + 1), indexing="ij")
-        return (2 * (i % 2) + j % 2).ravel()
+    def _coupling_block_pattern(self):
+        """The 12 seeds (12, n_nodes, 6) of :meth:`_aero_u_columns` and the (rows, columns,
+        seed) index of the Jacobian's entries in their products (:meth:`aero_u_jacobian`).
 
-    def _aero_u_columns(self, prim, c):
-        """(12, nc ns) products of the Jacobian of :meth:`_aero_u` with 12 seeds: seed 3 k + d is
-        1 on translation d of every node of colour k, so its product is the sum of those columns.
+        Nodes are coloured (i mod 2, j mod 2) on the (nc+1, ns+1) node grid, so the four
+        corners of a panel have four colours; seed 3 k + d is 1 on translation d of every node
+        of colour k.
         """
-        colours = self._node_colours()
-        u = prim[0]
-        seeds = np.zeros((12,) + tuple(u.shape))
+        nc, ns = self.nc, self.ns
+        i, j = np.meshgrid(np.arange(nc + 1), np.arange(ns + 1), indexing="ij")
+        colours = (2 * (i % 2) + j % 2).ravel()
+        seeds = np.zeros((12, (nc + 1) * (ns + 1), 6))
         for k in range(4):
             for d in range(3):
                 seeds[3 * k + d, colours == k, d] = 1.0
+        i, j = np.meshgrid(np.arange(nc), np.arange(ns), indexing="ij")
+        rows, cols, seed = [], [], []
+        for di in (0, 1):
+            for dj in (0, 1):
+                node = ((i + di) * (ns + 1) + j + dj).ravel()
+                for d in range(3):
+                    rows.append(np.arange(nc * ns))
+                    cols.append(6 * node + d)
+                    seed.append(3 * colours[node] + d)
+        return seeds, tuple(np.concatenate(x) for x in (rows, cols, seed))
+
+    def _aero_u_columns(self, prim, c):
+        """(12, nc ns) products of the Jacobian of :meth:`_aero_u` with the 12 seeds: each the
+        sum of the columns of one colour's nodes and one translation.
+        """
         f = self._aero_u(prim, c)
-        return jax.vmap(lambda t: jax.jvp(f, (u,), (t,))[1])(jnp.asarray(seeds))
+        return jax.vmap(lambda t: jax.jvp(f, (prim[0],), (t,))[1])(jnp.asarray(self._seeds))
 
     def aero_u_jacobian(self, prim, c) -> sp.csr_matrix:
         """(nc ns, n_nodes * 6) Jacobian of :meth:`_aero_u`, sparse (12 entries a row), from 12
@@ -263,22 +276,10 @@ class StepRelations:
 
         Row p (panel (i, j)) of R_a depends on the translations of the panel's four corner
         nodes only (its normal, collocation point and their velocities), and those have four
-        colours (:meth:`_node_colours`), so each seed's product holds one corner's column per
-        row; the rotations do not enter.
+        colours (:meth:`_coupling_block_pattern`), so each seed's product holds one corner's
+        column per row; the rotations do not enter.
         """
         nc, ns = self.nc, self.ns
-        if self._jacobian_index is None:
-            colours = self._node_colours()
-            i, j = np.meshgrid(np.arange(nc), np.arange(ns), indexing="ij")
-            rows, cols, seeds = [], [], []
-            for di in (0, 1):
-                for dj in (0, 1):
-                    node = ((i + di) * (ns + 1) + j + dj).ravel()
-                    for d in range(3):
-                        rows.append(np.arange(nc * ns))
-                        cols.append(6 * node + d)
-                        seeds.append(3 * colours[node] + d)
-            self._jacobian_index = tuple(np.concatenate(x) for x in (rows, cols, seeds))
         rows, cols, seeds = self._jacobian_index
         values = np.asarray(self.aero_u_columns(prim, c))[seeds, rows]
         return sp.csr_matrix((values, (rows, cols)), shape=(nc * ns, (nc + 1) * (ns + 1) * 6))
