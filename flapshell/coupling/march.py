@@ -130,6 +130,7 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     wake = Wake.empty(ns)
     gamma_prev = np.zeros((nc, ns))
     f_prev = np.zeros((mesh.n_nodes, 6))
+    stress = None
     steps = [CoupledStep(0.0, state.u, state.v, state.a, gamma_prev, wake, np.zeros((mesh.n_nodes, 3)),
                          np.zeros((nc, ns)), np.zeros(3), 0.0, 0, 0)]
     t_aero = t_struct = 0.0
@@ -141,10 +142,10 @@ def simulate_coupled(cfg: Config, thickness=None, case: int | None = None, progr
     iterator = range(1, n_steps + 1) if progress is None else progress
     for i in iterator:
         out = coupled_step(i, model, mesh, frame, gp, prm, cfg, state, wake, gamma_prev, f_prev,
-                           predictor(steps, state, dt, warm_start), air, loose_first)
+                           predictor(steps, state, dt, warm_start), air, loose_first, stress)
         t_aero += out.time_aero
         t_struct += out.time_structure
-        state, sol, loads = out.state, out.solution, out.loads
+        state, sol, loads, stress = out.state, out.solution, out.loads, out.stress
         f_prev = out.f_body
         steps.append(CoupledStep(i * dt, state.u, state.v, state.a, sol.gamma, wake, f_prev[:, :3].copy(),
                                  loads.delta_p, loads.force if air else np.zeros(3),

@@ -32,7 +32,7 @@ from flapshell.kinematics import beta, beta_dot, rotation_x
 from flapshell.mesh import WingMesh
 from flapshell.structure import dynamics
 from flapshell.structure.dynamics import DynamicState
-from flapshell.structure.newton import NewtonConvergenceError, NewtonSettings, StepReport
+from flapshell.structure.newton import MixedState, NewtonConvergenceError, NewtonSettings, StepReport
 from flapshell.structure.residuals import GenAlphaParameters, newmark_update
 from flapshell.structure.rotating import FrameMotion
 
@@ -140,14 +140,15 @@ def predictor(steps: list, state: DynamicState, dt: float, warm_start: WarmStart
 
 def structural_step(model, state: DynamicState, dt: float, gp: GenAlphaParameters, frame: FrameMotion,
                     f_ext: np.ndarray, cfg: Config, i: int, u_guess: np.ndarray, modified: bool,
-                    factor, tol: float) -> tuple[DynamicState, StepReport]:
+                    factor, tol: float, stress_guess: MixedState | None = None) -> tuple[DynamicState, StepReport]:
     """One generalized-alpha Newton solve of the shell with the loads fixed, to relative
     residual ``tol``.
 
     Up to three attempts, each tried only when the one before failed:
 
-    1. Newton from ``u_guess`` (:func:`predictor`, or the previous sub-iteration), modified
-       Newton on later sub-iterations;
+    1. Newton from ``u_guess`` (:func:`predictor`, or the previous sub-iteration) and
+       ``stress_guess`` (the local deformations of the previous step or sub-iteration, which
+       start the mixed iteration), modified Newton on later sub-iterations;
     2. full Newton from the constant predictor u_n, which converges where an extrapolated
        start overshoots at a thin start-up step;
     3. damped Newton from u_n: every update that more than doubles the residual norm is halved
@@ -163,7 +164,7 @@ def structural_step(model, state: DynamicState, dt: float, gp: GenAlphaParameter
     """
     base = NewtonSettings(tol=tol, max_iter=cfg.solver.max_newton_iter)
     attempts = (
-        ("predictor", dict(u_guess=u_guess, factor=factor,
+        ("predictor", dict(u_guess=u_guess, factor=factor, stress_guess=stress_guess,
                            newton=replace(base, modified=modified, divergence_ratio=DIVERGENCE_RATIO))),
         ("retry from u_n", dict(u_guess=state.u, factor=None,
                                 newton=replace(base, divergence_ratio=DIVERGENCE_RATIO))),
@@ -189,8 +190,9 @@ def structural_step(model, state: DynamicState, dt: float, gp: GenAlphaParameter
 class StepOutcome(NamedTuple):
     """A converged aeroelastic step: the structural state, the last aerodynamic solve (at the
     converged shape) and its loads, R(beta_i), the body-frame nodal load (n_nodes, 6) of the
-    converged state, the sub-iteration and Newton counts, the pressure-change history, and the
-    time spent in the aerodynamic and structural solves (s).
+    converged state, the sub-iteration and Newton counts, the pressure-change history, the
+    time spent in the aerodynamic and structural solves (s), and the local deformations of the
+    last structural solve (the start of the next step's mixed Newton iteration, or None).
     """
 
     state: DynamicState
@@ -203,18 +205,21 @@ class StepOutcome(NamedTuple):
     history: tuple
     time_aero: float
     time_structure: float
+    stress: MixedState | None = None
 
 
 def coupled_step(i: int, model, mesh: WingMesh, frame: FrameMotion, gp: GenAlphaParameters, prm: AeroParams,
                  cfg: Config, state: DynamicState, wake: Wake, gamma_prev: np.ndarray, f_prev: np.ndarray,
-                 u_guess: np.ndarray, air: bool, loose_first: bool) -> StepOutcome:
+                 u_guess: np.ndarray, air: bool, loose_first: bool,
+                 stress_guess: MixedState | None = None) -> StepOutcome:
     """Sub-iterate step ``i`` (t_i = i dt) from ``state`` (step i-1) to convergence (module
     docstring).
 
     ``wake`` is the wake the step sees, ``gamma_prev`` (nc, ns) and ``f_prev`` (n_nodes, 6) the
     circulation and body-frame load of step i-1, ``u_guess`` the first guess of u_i
-    (:func:`predictor`). ``air`` False switches the aerodynamic loads off (one structural
-    solve); ``loose_first`` runs the first structural solve to :data:`FIRST_SOLVE_TOL`.
+    (:func:`predictor`), ``stress_guess`` the local deformations of step i-1's last structural
+    solve (``StepOutcome.stress``). ``air`` False switches the aerodynamic loads off (one
+    structural solve); ``loose_first`` runs the first structural solve to :data:`FIRST_SOLVE_TOL`.
 
     Raises :class:`CouplingConvergenceError` after ``solver.max_coupling_iter`` sub-iterations,
     :class:`~flapshell.structure.newton.NewtonConvergenceError` when every Newton attempt fails.
@@ -225,6 +230,7 @@ def coupled_step(i: int, model, mesh: WingMesh, frame: FrameMotion, gp: GenAlpha
     u_k = u_guess
     dp_prev = None
     factor = None
+    stress = stress_guess
     hist: list[float] = []
     newton_total = 0
     t_aero = t_struct = 0.0
@@ -252,8 +258,9 @@ def coupled_step(i: int, model, mesh: WingMesh, frame: FrameMotion, gp: GenAlpha
         # sub-iteration's factorization (refreshed whenever convergence slows down).
         tight = not (loose_first and k == 0)
         tol = cfg.solver.newton_tol if tight else max(FIRST_SOLVE_TOL, cfg.solver.newton_tol)
-        new_state, rep = structural_step(model, state, dt, gp, frame, f_ext, cfg, i, u_k, k > 0, factor, tol)
-        factor = rep.factor
+        new_state, rep = structural_step(model, state, dt, gp, frame, f_ext, cfg, i, u_k, k > 0, factor, tol,
+                                         stress)
+        factor, stress = rep.factor, rep.stress
         t_struct += time.perf_counter() - t0
         newton_total += rep.iterations
         u_k = new_state.u
@@ -262,4 +269,4 @@ def coupled_step(i: int, model, mesh: WingMesh, frame: FrameMotion, gp: GenAlpha
     f_conv = np.zeros((mesh.n_nodes, 6))
     if air:
         f_conv[:, :3] = loads.nodal_forces.reshape(-1, 3) @ R
-    return StepOutcome(new_state, sol, loads, R, f_conv, k, newton_total, tuple(hist), t_aero, t_struct)
+    return StepOutcome(new_state, sol, loads, R, f_conv, k, newton_total, tuple(hist), t_aero, t_struct, stress)

@@ -148,6 +148,21 @@ def element_forces_and_tangents(data: ElementData, de, thickness):
     return fe, ke
 
 
+def element_tangent_parts(data: ElementData, de, thickness, q_stress=None):
+    """Element tangents (n_el, 18, 18), local deformational DOFs q (n_el, 18) and their
+    Jacobians dq/dd (n_el, 18, 18), vmapped over elements
+    (:func:`~flapshell.structure.corotational.element_tangent_parts`; ``q_stress`` (n_el, 18):
+    the local deformations whose stresses enter the geometric stiffness, default q).
+    """
+    def one(x, d, t, km1, kb1, qs):
+        return cr.element_tangent_parts(x, d, t, km1, kb1, qs)[1:]
+
+    if q_stress is None:
+        return jax.vmap(lambda x, d, t, km1, kb1: one(x, d, t, km1, kb1, None))(
+            data.x_el, de, thickness, data.km1, data.kb1)
+    return jax.vmap(one)(data.x_el, de, thickness, data.km1, data.kb1, q_stress)
+
+
 def strain_energy(data: ElementData, triangles, d_full, thickness):
     """(n_el,) element strain energies in J (pure JAX)."""
     de = gather(d_full, triangles)

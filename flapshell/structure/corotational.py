@@ -221,7 +221,16 @@ def _exp2(a):
 
 
 def element_force_tangent_pre(x_nodes, d, thickness, km1, kb1):
-    """Internal force (18,) and tangent (18, 18) of one element, the AD Hessian by the chain rule.
+    """Internal force (18,) and tangent (18, 18) of one element, the AD Hessian by the chain rule
+    (:func:`element_tangent_parts` with the stresses of ``d``).
+    """
+    f, k_t, _, _ = element_tangent_parts(x_nodes, d, thickness, km1, kb1)
+    return f, k_t
+
+
+def element_tangent_parts(x_nodes, d, thickness, km1, kb1, q_stress=None):
+    """Internal force (18,), tangent (18, 18), local deformational DOFs q (18,) and their
+    Jacobian J = dq/dd (18, 18) of one element; the AD Hessian by the chain rule.
 
     Equal (to round-off) to :func:`element_force_pre` and :func:`element_tangent_pre` (the
     ``jax.jacfwd`` of the force, 18 directions through the whole element), at a fraction of
@@ -254,6 +263,11 @@ def element_force_tangent_pre(x_nodes, d, thickness, km1, kb1):
     assembled Newton matrix to ``jax.jacfwd`` of the residual). It is a value at ``d``, not a
     function to differentiate once more with respect to ``d`` (E_c is held fixed); it is
     differentiable with respect to the thickness.
+
+    ``q_stress`` (18,), if given, replaces q in the local forces g = K q of the second-order
+    term only: the tangent of the mixed-integration-point Newton iteration, in which the local
+    stresses are unknowns of their own (:mod:`flapshell.structure.dynamics`). The force ``f``
+    is always that of ``d``.
     """
     u, psi = d[:, :3], d[:, 3:]
     e0, c0 = element_frame(x_nodes)
@@ -296,8 +310,10 @@ def element_force_tangent_pre(x_nodes, d, thickness, km1, kb1):
     jm, jb = jac[el.MEMBRANE_DOFS], jac[el.BENDING_DOFS]
     km, kb = thickness * km1, thickness**3 * kb1
     gm, gb = km @ q[el.MEMBRANE_DOFS], kb @ q[el.BENDING_DOFS]
-    g = jnp.zeros(18).at[el.MEMBRANE_DOFS].set(gm).at[el.BENDING_DOFS].set(gb).reshape(3, 6)
     f = jm.T @ gm + jb.T @ gb
+    if q_stress is not None:
+        gm, gb = km @ q_stress[el.MEMBRANE_DOFS], kb @ q_stress[el.BENDING_DOFS]
+    g = jnp.zeros(18).at[el.MEMBRANE_DOFS].set(gm).at[el.BENDING_DOFS].set(gb).reshape(3, 6)
     k_mat = jm.T @ km @ jm + jb.T @ kb @ jb
     g_u, g_t = g[:, :3], g[:, 3:]
     lam = jnp.einsum("iab,ia->b", j_ta, g_t)
@@ -322,5 +338,5 @@ def element_force_tangent_pre(x_nodes, d, thickness, km1, kb1):
     k_geo = jnp.concatenate([jnp.concatenate([h_uu, h_up], axis=3),
                              jnp.concatenate([jnp.transpose(h_up, (2, 3, 0, 1)), h_pp], axis=3)],
                             axis=1).reshape(18, 18)
-    return f, k_mat + k_geo
+    return f, k_mat + k_geo, q, jac
 

@@ -20,6 +20,7 @@ import scipy.sparse.linalg as spla
 
 from flapshell.structure import rotating as rot
 from flapshell.structure.newton import (
+    MixedState,
     NewtonConvergenceError,
     NewtonFactor,
     NewtonSettings,
@@ -34,6 +35,7 @@ from flapshell.structure.residuals import (
     dynamic_residual,
     dynamic_tangents,
     gen_alpha_parameters,
+    mixed_dynamic_tangents,
     newmark_update,
 )
 
@@ -99,7 +101,8 @@ def _start(state: DynamicState, dt: float, predictor: str) -> np.ndarray:
 def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaParameters,
                    frame: rot.FrameMotion | None = None, external_force=None, external_jacobian=None,
                    newton: NewtonSettings = NewtonSettings(), u_guess=None, predictor: str = "newmark",
-                   factor: NewtonFactor | None = None, step_index=None) -> tuple[DynamicState, StepReport]:
+                   factor: NewtonFactor | None = None, step_index=None,
+                   stress_guess: MixedState | None = None) -> tuple[DynamicState, StepReport]:
     """Advance one generalized-alpha step from ``state`` (the single-step API for the coupling).
 
     Parameters
@@ -120,6 +123,17 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
     factor : with ``newton.modified``, a factorization to start from (``StepReport.factor`` of
         an earlier call on the same step, e.g. the previous aeroelastic sub-iteration).
     step_index : label used in the error message.
+    stress_guess : with ``newton.mixed``, the local deformations to start the iteration from
+        (``StepReport.stress`` of the previous step or sub-iteration); default those of
+        ``u_guess``.
+
+    With ``newton.mixed`` (the default) the geometric stiffness of each Newton matrix takes
+    its stresses from local deformations that are unknowns of their own (the
+    mixed-integration-point iteration): q~ follows the linearization q(u_k) + J_k (u_{k+1} -
+    u_k) of each update instead of jumping to q(u_{k+1}), whose membrane part a trial
+    displacement of a thin shell gets wrong by far more than its error. The residual and the
+    test are those of the displacement equations, so the solution is the same root; the
+    iteration reaches it in fewer steps (docs/structure.md, "Solvers").
 
     Returns
     -------
@@ -146,8 +160,19 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
     args = (u_n, v_n, a_n, thickness, coef, om, omd, off)
     lu, n_factor = (factor if newton.modified else None), 0
     u_prev, nr_prev, n_back, it = None, None, 0, 0
+    # mixed iteration: q~ of the first tangent, and the linearization (q(u_k), u_f,k, J) of the
+    # last update, from which q~ of the current iterate follows
+    tri = model.triangles
+    q_start = stress_guess.q if (newton.mixed and stress_guess is not None) else None
+    jac = stress_guess.jac if (newton.mixed and stress_guess is not None) else None
+    lin = None
+
+    def q_linear(u_f):
+        q_k, uf_k, jac_k = lin
+        return q_k + np.matmul(jac_k, (u_f - uf_k)[tri].reshape(-1, 18, 1))[..., 0]
+
     while True:
-        r_int, u_f, part_norms = dynamic_residual(model.data, model.tri_jax, u, *args)
+        r_int, u_f, part_norms, q_u = dynamic_residual(model.data, model.tri_jax, u, *args)
         u_f = np.asarray(u_f)
         f = _ext_at(external_force, t_f, u_f)
         rf = model.to_free(np.asarray(r_int) - f)
@@ -163,9 +188,14 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         if scale is None:
             scale = max(nr, float(np.linalg.norm(model.to_free(f))), float(np.max(part_norms)), 1e-300)
         if nr <= max(newton.tol * scale, newton.atol) or stagnated(res_hist, scale):
+            stress = MixedState(np.asarray(q_u), jac) if newton.mixed and jac is not None else None
             if newton.final_update and lu is not None:
+                if stress is not None:
+                    lin = (stress.q, u_f, jac)
                 u = u + model.to_full(lu.solve(-rf))
                 it += 1
+                if stress is not None:
+                    stress = MixedState(q_linear((1.0 - af) * u + af * u_n), jac)
             break
         if it == newton.max_iter:
             raise NewtonConvergenceError(step_index, it, res_hist)
@@ -176,7 +206,12 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         slow = len(res_hist) > 1 and nr > newton.tangent_refresh_ratio * res_hist[-2]
         if lu is None or not newton.modified or slow:
             t0 = time.perf_counter()
-            kt_e = dynamic_tangents(model.data, model.tri_jax, u, *args)
+            if newton.mixed:
+                q_s = q_linear(u_f) if lin is not None else (q_start if q_start is not None else np.asarray(q_u))
+                kt_e, jac = mixed_dynamic_tangents(model.data, model.tri_jax, u, *args, q_s)
+                jac = np.asarray(jac)
+            else:
+                kt_e = dynamic_tangents(model.data, model.tri_jax, u, *args)
             kt = model.pattern.assemble(kt_e)
             if callable(external_force) and external_jacobian is not None:
                 kt = kt - (1.0 - af) * restrict(model, load_derivative(external_jacobian, external_force, (t_f, u_f)))
@@ -186,11 +221,14 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
             t_fac += time.perf_counter() - t1
             n_factor += 1
         u_prev, nr_prev, n_back = u, nr, 0
+        if newton.mixed and jac is not None:
+            lin = (np.asarray(q_u), u_f, jac)
         u = u + model.to_full(lu.solve(-rf))
         it += 1
     v_next, a_next = newmark_update(u, state.u, state.v, state.a, dt, beta, gamma)
     v_next, a_next = model.to_full(model.to_free(v_next)), model.to_full(model.to_free(a_next))
-    return DynamicState(state.t + dt, u, v_next, a_next), StepReport(it, res_hist, t_asm, t_fac, n_factor, lu)
+    return DynamicState(state.t + dt, u, v_next, a_next), StepReport(it, res_hist, t_asm, t_fac, n_factor, lu,
+                                                                     stress)
 
 
 @dataclass
@@ -269,6 +307,8 @@ def simulate(model, n_steps: int, dt: float, *, spectral_radius: float = 0.8,
     for k in range(1, n_steps + 1):
         t_next = state.t + dt
         state, (n_it, nf, ta, tf), n_sub, rep = _step_or_halves(model, state, dt, 0, max_depth, k, **kw)
+        # the mixed iteration of the next step starts from this step's local deformations
+        kw["stress_guess"] = rep.stress if rep is not None else None
         if n_sub > 1:
             substeps.append((k, n_sub))
             state = DynamicState(t_next, state.u, state.v, state.a)  # the step's time, without round-off

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +72,12 @@ class NewtonSettings:
         the cost of one back substitution (its measured effect on C_T and C_P:
         docs/structure.md, "Solvers"). Without a factorization (the start already met the
         tolerance) there is nothing to apply.
+    mixed : the mixed-integration-point iteration of the dynamic step (Magisano, Leonetti &
+        Garcea, CMAME 313 (2017) 986-1005): the elements' local deformations, whose stresses
+        make the geometric stiffness, are unknowns of their own, updated by their
+        linearization, so that the geometric stiffness does not carry the spurious membrane
+        stress of a trial displacement (docs/structure.md, "Solvers"). The residual, the
+        test and the solution are those of the displacement equations.
     """
 
     tol: float = 1e-6
@@ -82,6 +89,7 @@ class NewtonSettings:
     backtrack_growth: float = 10.0
     divergence_ratio: float | None = None
     final_update: bool = True
+    mixed: bool = True
 
     def __post_init__(self) -> None:
         if not self.tol > 0.0 or not self.atol >= 0.0:
@@ -94,6 +102,17 @@ class NewtonSettings:
             raise ValueError(f"divergence_ratio = {self.divergence_ratio!r} must be None or > 1")
 
 
+class MixedState(NamedTuple):
+    """The local deformations of the mixed-integration-point iteration at a solution: q
+    (n_el, 18), whose stresses make the geometric stiffness, and the Jacobian dq/dd
+    (n_el, 18, 18) that linearizes them. A start for the next solve (the next step, or the next
+    sub-iteration of the same step).
+    """
+
+    q: np.ndarray
+    jac: np.ndarray
+
+
 @dataclass
 class StepReport:
     """Newton record of one step."""
@@ -104,6 +123,7 @@ class StepReport:
     factor_time: float = 0.0
     n_factorizations: int = 0
     factor: object = None  # the last Newton factorization (reusable by a modified Newton)
+    stress: MixedState | None = None  # the mixed iteration's local deformations at the solution
 
 
 class NewtonFactor:

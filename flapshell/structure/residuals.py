@@ -131,11 +131,11 @@ def gen_alpha_residual(u_next, u_n, v_n, a_n, thickness, f_ext, omega, omega_dot
                            triangles=triangles, damping_alpha=damping_alpha)
 
 
-def _dynamic_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, omega_dot, offset):
-    """Element effective tangents (n_el, 18, 18) dR/du_{n+1} (AD element tangent + exact linear blocks)."""
+def _newton_matrices(data, ke, thickness, coef, omega, omega_dot):
+    """Element Newton matrices (n_el, 18, 18) dR/du_{n+1} from the element tangents ke at u_f
+    (the exact linear mass, damping and frame blocks added).
+    """
     am, af, beta, gamma, dt, alpha = coef[0], coef[1], coef[2], coef[3], coef[4], coef[5]
-    u_f = (1.0 - af) * u_next + af * u_n
-    _, ke = asm.element_forces_and_tangents(data, u_f[tri], thickness)
     me = asm.element_mass_matrices(data, thickness)
     mt = data.mt1 * thickness[:, None, None]
     ka, kg = jax.vmap(rot.element_frame_matrices, in_axes=(0, None, None))(mt, omega, omega_dot)
@@ -144,12 +144,37 @@ def _dynamic_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, om
     return (1.0 - af) * (ke + ka) + (c_a + c_v * alpha) * me + c_v * kg
 
 
+def _dynamic_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, omega_dot, offset):
+    """Element effective tangents (n_el, 18, 18) dR/du_{n+1} (AD element tangent + exact linear blocks)."""
+    af = coef[1]
+    u_f = (1.0 - af) * u_next + af * u_n
+    _, ke = asm.element_forces_and_tangents(data, u_f[tri], thickness)
+    return _newton_matrices(data, ke, thickness, coef, omega, omega_dot)
+
+
 #: Element effective tangents (n_el, 18, 18) dR/du_{n+1}, compiled.
 dynamic_tangents = stored_jit(_dynamic_kernel, name="structure.dynamic_tangents")
 
 
+def _mixed_dynamic_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, omega_dot, offset, q_stress):
+    """Element Newton matrices (n_el, 18, 18) whose geometric stiffness takes its stresses from
+    the local deformations ``q_stress`` (n_el, 18), and the Jacobians dq/dd (n_el, 18, 18) of
+    the local deformations at u_f.
+    """
+    af = coef[1]
+    u_f = (1.0 - af) * u_next + af * u_n
+    ke, _, jac = asm.element_tangent_parts(data, u_f[tri], thickness, q_stress)
+    return _newton_matrices(data, ke, thickness, coef, omega, omega_dot), jac
+
+
+#: The Newton matrices of the mixed-integration-point iteration and the local Jacobians, compiled.
+mixed_dynamic_tangents = stored_jit(_mixed_dynamic_kernel, name="structure.mixed_dynamic_tangents")
+
+
 def _dynamic_residual_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, omega, omega_dot, offset):
-    """Residual without external loads (n_nodes, 6), u_f, and the norms of its three parts (3,)."""
+    """Residual without external loads (n_nodes, 6), u_f, the norms of its three parts (3,) and
+    the elements' local deformational DOFs at u_f (n_el, 18).
+    """
     am, af, beta, gamma, dt, alpha = coef[0], coef[1], coef[2], coef[3], coef[4], coef[5]
     v_next, a_next = newmark_update(u_next, u_n, v_n, a_n, dt, beta, gamma)
     u_f = (1.0 - af) * u_next + af * u_n
@@ -159,10 +184,12 @@ def _dynamic_residual_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, 
     # element-level norms: the size of the forces that cancel in the assembled residual, so
     # the relative tolerance stays above its round-off floor
     norms = jnp.array([jnp.linalg.norm(p) for p in parts])
-    return asm.scatter(parts[0] + parts[1] + parts[2], tri, u_next.shape[0]), u_f, norms
+    q = jax.vmap(cr.deformational_dofs)(data.x_el, u_f[tri]).reshape(-1, 18)
+    return asm.scatter(parts[0] + parts[1] + parts[2], tri, u_next.shape[0]), u_f, norms, q
 
 
-#: Residual without external loads, u_f and the norms of its three parts, compiled.
+#: Residual without external loads, u_f, the norms of its three parts and the local
+#: deformations, compiled.
 dynamic_residual = stored_jit(_dynamic_residual_kernel, name="structure.dynamic_residual")
 
 

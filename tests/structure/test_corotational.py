@@ -92,3 +92,38 @@ def test_canonical_rotation_vector_same_rotation():
         np.testing.assert_allclose(cr.rotation_matrix(jnp.asarray(a)), cr.rotation_matrix(jnp.asarray(b)), atol=1e-13)
     assert np.linalg.norm(out[0]) < np.pi
     np.testing.assert_array_equal(out[1], psi[1])
+
+
+def test_tangent_parts_local_jacobian_and_independent_stresses():
+    """``element_tangent_parts`` at a large-rotation state: J is ``jax.jacfwd`` of the local
+    deformational DOFs, the force is that of d whatever ``q_stress``, and the tangent with
+    independent local deformations q_s is J^T K J + Hessian of (K q_s) . q(d) (``jax.hessian``
+    through the whole element kinematics, not the chain rule of the solver's kernel).
+    """
+    from flapshell.structure import elements as el
+
+    rng = np.random.default_rng(7)
+    d = jnp.asarray(np.concatenate([1e-2 * rng.normal(size=(3, 3)), 0.5 * rng.normal(size=(3, 3))], axis=1))
+    xl = cr.local_coordinates(X)
+    t = 0.01
+    km1, kb1 = el.membrane_stiffness_unit(xl, 1e9, 0.3), el.bending_stiffness_unit(xl, 1e9, 0.3)
+    k_loc = np.zeros((18, 18))
+    k_loc[np.ix_(el.MEMBRANE_DOFS, el.MEMBRANE_DOFS)] = t * np.asarray(km1)
+    k_loc[np.ix_(el.BENDING_DOFS, el.BENDING_DOFS)] = t**3 * np.asarray(kb1)
+
+    def q_of(dd):
+        return cr.deformational_dofs(X, dd.reshape(3, 6)).reshape(18)
+
+    f, k_t, q, jac = cr.element_tangent_parts(X, d, t, km1, kb1)
+    np.testing.assert_allclose(q, q_of(d.reshape(18)), atol=1e-15)
+    jac_ref = np.asarray(jax.jacfwd(q_of)(d.reshape(18)))
+    np.testing.assert_allclose(jac, jac_ref, atol=1e-12 * np.abs(jac_ref).max())
+    np.testing.assert_allclose(f, cr.element_force_pre(X, d, t, km1, kb1), rtol=1e-12,
+                               atol=1e-12 * float(jnp.abs(f).max()))
+    q_s = np.asarray(q) * (1.0 + 0.5 * rng.normal(size=18)) + 1e-3 * rng.normal(size=18)
+    f_s, k_s, _, _ = cr.element_tangent_parts(X, d, t, km1, kb1, jnp.asarray(q_s))
+    g_s = k_loc @ q_s
+    k_ref = jac_ref.T @ k_loc @ jac_ref + np.asarray(jax.hessian(lambda dd: g_s @ q_of(dd))(d.reshape(18)))
+    np.testing.assert_allclose(k_s, k_ref, atol=1e-9 * np.abs(k_ref).max())
+    np.testing.assert_array_equal(f_s, f)
+    assert np.abs(np.asarray(k_s) - np.asarray(k_t)).max() > 1e-3 * np.abs(k_ref).max()  # q_s matters

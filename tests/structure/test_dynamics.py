@@ -63,21 +63,48 @@ def test_failed_step_is_retried_as_half_steps():
     """A tip load of half the Sze (2004) sec. 3.1 P_max applied suddenly to the strip (16 x 1,
     rho = 1, first period about 5.6 s): with dt = 0.25 s and the default Newmark predictor,
     Newton diverges at the first step (so with retries off the march fails, as a march
-    without them did); retried as half steps (five steps of dt / 4 and dt / 8 here) it goes on,
-    the history stays on the grid of dt, and the tip deflection at both steps is within 1 % of
-    a march with 32 times smaller steps (the coarse steps' own discretization error).
+    without them did); retried as half steps it goes on and the history stays on the grid of
+    dt. With the displacement Newton iteration both steps are taken as five steps of dt / 4
+    and dt / 8, and the tip deflection at both steps is within 1 % of a march with 32 times
+    smaller steps (the coarse steps' own discretization error). The mixed iteration (the
+    default) needs fewer of them (four for the first step, two of dt / 2 for the second),
+    and the second step's longer sub-steps put it within 1.5 % of the fine march.
     """
     model = vs.strip_model(10.0, 1.0, 16, 1, 0.1, 1.2e6, 0.0, 1.0)
     tip = nodes_where(model.nodes, 0, 10.0)
     f = np.zeros((model.n_nodes, 6))
     f[tip, 2] = 2.0
-    with pytest.raises(NewtonConvergenceError, match="time step 1"):
-        dynamics.simulate(model, 2, 0.25, external_force=f, min_substep=1.0)
-    res = dynamics.simulate(model, 2, 0.25, external_force=f)
-    assert [k for k, _ in res.substeps] == [1, 2] and all(n > 2 for _, n in res.substeps)
-    np.testing.assert_array_equal(res.t, [0.0, 0.25, 0.5])
     fine = dynamics.simulate(model, 64, 0.25 / 32, external_force=f, predictor="constant")
     assert fine.substeps == []
-    np.testing.assert_allclose(res.u[1:, tip, 2].mean(axis=1), fine.u[32::32, tip, 2].mean(axis=1), rtol=0.01)
+    for newton, substeps, rtol in ((NewtonSettings(mixed=False), [5, 5], 0.01), (NewtonSettings(), [4, 2], 0.015)):
+        with pytest.raises(NewtonConvergenceError, match="time step 1"):
+            dynamics.simulate(model, 2, 0.25, external_force=f, newton=newton, min_substep=1.0)
+        res = dynamics.simulate(model, 2, 0.25, external_force=f, newton=newton)
+        assert [k for k, _ in res.substeps] == [1, 2] and [n for _, n in res.substeps] == substeps
+        np.testing.assert_array_equal(res.t, [0.0, 0.25, 0.5])
+        np.testing.assert_allclose(res.u[1:, tip, 2].mean(axis=1), fine.u[32::32, tip, 2].mean(axis=1), rtol=rtol)
     with pytest.raises(ValueError, match="min_substep"):
         dynamics.simulate(model, 2, 0.25, external_force=f, min_substep=0.0)
+
+
+def test_mixed_iteration_reaches_the_same_march_in_fewer_factorizations():
+    """The mixed-integration-point Newton iteration (``NewtonSettings.mixed``, the default)
+    solves the same equations as the displacement iteration: the in-vacuo flapping march of
+    the paper wing (4 x 2 mesh, 40 steps, constant predictor, tolerance 1e-8) agrees to 1e-8
+    of the largest displacement, with at most 60 % of the factorizations (measured 128
+    against 254: the geometric stiffness no longer carries the membrane stress of the trial
+    displacement; docs/structure.md, "Solvers").
+    """
+    from flapshell.structure.flapping import wing_model
+    from flapshell.structure.rotating import flapping_frame
+    from flapshell.verification.coupling import coarse_config
+
+    cfg = coarse_config(40)
+    model = wing_model(cfg, cfg.case, None)
+    frame = flapping_frame(cfg.kinematics, cfg.wing.root_offset)
+    runs = [dynamics.simulate(model, cfg.time.n_steps, cfg.dt, spectral_radius=cfg.solver.spectral_radius,
+                              frame=frame, newton=NewtonSettings(tol=1e-8, mixed=m), predictor="constant")
+            for m in (False, True)]
+    disp, mixed = runs
+    assert np.abs(mixed.u - disp.u).max() < 1e-8 * np.abs(disp.u).max()
+    assert mixed.n_factorizations <= 0.6 * disp.n_factorizations
