@@ -193,10 +193,15 @@ def _dynamic_residual_kernel(data, tri, u_next, u_n, v_n, a_n, thickness, coef, 
 dynamic_residual = stored_jit(_dynamic_residual_kernel, name="structure.dynamic_residual")
 
 
-def _static_kernel(data, tri, d, thickness, lam, omega, offset):
-    """Static residual P(d) + lam r_frame(d) (n_nodes, 6) and element tangents."""
+def _static_kernel(data, tri, d, thickness, lam, omega, offset, q_stress=None):
+    """Static residual P(d) + lam r_frame(d) (n_nodes, 6), element tangents (their geometric
+    stiffness from the local deformations ``q_stress`` (n_el, 18) where given), the force
+    scale of the convergence test, and the local deformations q(d) (n_el, 18) and their
+    Jacobians (n_el, 18, 18).
+    """
     de = d[tri]
-    fe, ke = asm.element_forces_and_tangents(data, de, thickness)
+    fe = jax.vmap(cr.element_force_pre)(data.x_el, de, thickness, data.km1, data.kb1)
+    ke, q, jac = asm.element_tangent_parts(data, de, thickness, q_stress)
     mt = data.mt1 * thickness[:, None, None]
     zero = jnp.zeros(3)
     fr = jax.vmap(rot.element_frame_residual, in_axes=(0, 0, 0, 0, None, None, None))(
@@ -204,10 +209,14 @@ def _static_kernel(data, tri, d, thickness, lam, omega, offset):
     fr18 = jnp.zeros_like(de).at[:, :, :3].set(fr).reshape(-1, 18)
     ka, _ = jax.vmap(rot.element_frame_matrices, in_axes=(0, None, None))(mt, omega, zero)
     res = asm.scatter(fe + lam * fr18, tri, d.shape[0])
-    return res, ke + lam * ka, jnp.maximum(jnp.linalg.norm(fe), lam * jnp.linalg.norm(fr18))
+    return res, ke + lam * ka, jnp.maximum(jnp.linalg.norm(fe), lam * jnp.linalg.norm(fr18)), q, jac
 
 
-#: Static residual, element tangents and the force scale of the convergence test, compiled.
+#: Static residual, element tangents, the force scale of the convergence test, the local
+#: deformations and their Jacobians, compiled.
 static_residual_and_tangents = stored_jit(_static_kernel, name="structure.static_residual")
+
+#: The same with the geometric stiffness from given local deformations (the mixed iteration).
+mixed_static_residual_and_tangents = stored_jit(_static_kernel, name="structure.mixed_static_residual")
 
 

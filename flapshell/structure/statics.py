@@ -18,7 +18,7 @@ import scipy.sparse.linalg as spla
 from flapshell.structure import corotational as cr
 from flapshell.structure import rotating as rot
 from flapshell.structure.newton import NewtonConvergenceError, as_load, load_derivative, restrict, stagnated
-from flapshell.structure.residuals import static_residual_and_tangents
+from flapshell.structure.residuals import mixed_static_residual_and_tangents, static_residual_and_tangents
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,8 @@ class StaticResult:
 
 def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion | None = None,
                  load_jacobian=None, tol: float = 1e-6, atol: float = 0.0, max_iter: int = 25, d0=None,
-                 canonicalize_rotations: bool = True, min_increment: float | None = None) -> StaticResult:
+                 canonicalize_rotations: bool = True, min_increment: float | None = None,
+                 mixed: bool = True) -> StaticResult:
     """Nonlinear static equilibrium P(d) + lam r_frame(d) = lam F(d) by Newton with load stepping.
 
     The load factor goes from 0 to 1 through the levels k / n_steps. An increment whose Newton
@@ -85,6 +86,11 @@ def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion 
     min_increment : smallest load-factor increment a cutback may try, in (0, 1 / n_steps];
         default 1e-4 / n_steps (13 halvings of a level's increment); 1 / n_steps switches
         cutbacks off.
+    mixed : the mixed-integration-point Newton iteration (as in
+        :func:`~flapshell.structure.dynamics.gen_alpha_step`, ``NewtonSettings.mixed``): the
+        geometric stiffness takes its stresses from local deformations that follow the
+        linearization of each update; the same equations and test (docs/structure.md,
+        "Solvers"). False: the displacement iteration.
 
     Raises
     ------
@@ -106,13 +112,21 @@ def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion 
     offset = jnp.zeros(3) if frame is None else jnp.asarray(frame.offset, dtype=float)
     thickness = jnp.asarray(model.thickness)
 
+    tri = model.triangles
+
     def newton(d, lam):
         """Newton from d at load factor lam: (d, iterations, residual history), or raises."""
         res_hist = []
         scale = None
+        lin = None  # (q(d_k), d_k, J(d_k)) of the last update
         for it in range(max_iter + 1):
-            r, kt_e, p = static_residual_and_tangents(model.data, model.tri_jax, jnp.asarray(d), thickness, lam,
-                                                      omega, offset)
+            if mixed and lin is not None:
+                q_s = lin[0] + np.matmul(lin[2], (d - lin[1])[tri].reshape(-1, 18, 1))[..., 0]
+                r, kt_e, p, q_d, jac = mixed_static_residual_and_tangents(
+                    model.data, model.tri_jax, jnp.asarray(d), thickness, lam, omega, offset, jnp.asarray(q_s))
+            else:
+                r, kt_e, p, q_d, jac = static_residual_and_tangents(model.data, model.tri_jax, jnp.asarray(d),
+                                                                    thickness, lam, omega, offset)
             r = np.asarray(r)
             if load is None:
                 f = np.zeros_like(d)
@@ -135,6 +149,7 @@ def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion 
             kt = model.pattern.assemble(kt_e)
             if callable(load) and load_jacobian is not None:
                 kt = kt - lam * restrict(model, load_derivative(load_jacobian, load, (lam, d)))
+            lin = (np.asarray(q_d), d, np.asarray(jac))
             d = d + model.to_full(spla.splu(kt.tocsc()).solve(-rf))
 
     lams, hist, iters, path = [0.0], [d.copy()], [], []

@@ -56,11 +56,14 @@ def test_newton_failure_reports_step_and_history():
 
 def test_load_stepping_cuts_back_where_equal_increments_fail():
     """The Sze et al. (2004) sec. 3.1 strip (L = 10, b = 1, h = 0.1, end shear P_max = 4) on a
-    16 x 4 mesh: with the default ten equal increments Newton diverges at the second
-    (1.9e-1 -> 1e3 -> ... -> 1e6 and on), so cutbacks off, the solve fails; with them it cuts
-    that increment back, grows it again, lands on every requested level and ends at the
+    16 x 4 mesh: with ten equal increments the displacement Newton iteration diverges at the
+    second (1.9e-1 -> 1e3 -> ... -> 1e6 and on), so cutbacks off, the solve fails; with them it
+    cuts that increment back, grows it again, lands on every requested level and ends at the
     reference deflection (ABAQUS S4R 6.698 / 3.286, elastica 6.6996 / 3.2894; this test's data
-    file) within 0.3 %, and at every level within 1 % of the table.
+    file) within 0.3 %, and at every level within 1 % of the table. The mixed iteration (the
+    default) takes the ten increments without a cutback (37 Newton iterations against 88), and
+    even two (12 iterations; the displacement iteration fails there too), to the same
+    deflections within the Newton tolerance.
     """
     ref = np.loadtxt(DATA, delimiter=",", comments="#", skiprows=6)
     model = vs.strip_model(10.0, 1.0, 16, 4, 0.1, 1.2e6, 0.0, 1.0)
@@ -71,8 +74,8 @@ def test_load_stepping_cuts_back_where_equal_increments_fail():
     f = np.zeros((model.n_nodes, 6))
     f[tip, 2] = 4.0 * wts / wts.sum()
     with pytest.raises(NewtonConvergenceError, match="load step 2"):
-        solve_static(model, f, n_steps=10, min_increment=0.1)
-    res = solve_static(model, f, n_steps=10)
+        solve_static(model, f, n_steps=10, min_increment=0.1, mixed=False)
+    res = solve_static(model, f, n_steps=10, mixed=False)
     assert res.cutbacks >= 1
     np.testing.assert_allclose(res.load_factors, np.linspace(0.0, 1.0, 11))
     done = [inc.lam_end for inc in res.path if inc.converged]
@@ -83,6 +86,13 @@ def test_load_stepping_cuts_back_where_equal_increments_fail():
     assert w[-1] == pytest.approx(6.698, rel=0.003) and u[-1] == pytest.approx(3.286, rel=0.003)
     levels = np.isin(np.round(ref[:, 0], 12), np.round(res.load_factors[1:], 12))
     np.testing.assert_allclose(w, ref[levels, 2], rtol=0.01)
+    scale = np.abs(res.displacements[-1]).max()
+    for n in (10, 2):
+        mixed = solve_static(model, f, n_steps=n, min_increment=1.0 / n)
+        assert mixed.cutbacks == 0 and sum(mixed.iterations) < 0.5 * sum(res.iterations)
+        assert np.abs(mixed.displacements[-1] - res.displacements[-1]).max() < 1e-6 * scale
+    with pytest.raises(NewtonConvergenceError, match="load step 1"):
+        solve_static(model, f, n_steps=2, min_increment=0.5, mixed=False)
 
 
 def test_load_stepping_gives_up_at_min_increment_with_the_path():
