@@ -154,13 +154,10 @@ def element_tangent_parts(data: ElementData, de, thickness, q_stress=None):
     (:func:`~flapshell.structure.corotational.element_tangent_parts`; ``q_stress`` (n_el, 18):
     the local deformations whose stresses enter the geometric stiffness, default q).
     """
-    def one(x, d, t, km1, kb1, qs):
-        return cr.element_tangent_parts(x, d, t, km1, kb1, qs)[1:]
-
-    if q_stress is None:
-        return jax.vmap(lambda x, d, t, km1, kb1: one(x, d, t, km1, kb1, None))(
-            data.x_el, de, thickness, data.km1, data.kb1)
-    return jax.vmap(one)(data.x_el, de, thickness, data.km1, data.kb1, q_stress)
+    axes = (0, 0, 0, 0, 0, None if q_stress is None else 0)
+    _, ke, q, jac = jax.vmap(cr.element_tangent_parts, in_axes=axes)(data.x_el, de, thickness, data.km1,
+                                                                      data.kb1, q_stress)
+    return ke, q, jac
 
 
 def strain_energy(data: ElementData, triangles, d_full, thickness):

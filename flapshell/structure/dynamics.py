@@ -20,6 +20,7 @@ import scipy.sparse.linalg as spla
 
 from flapshell.structure import rotating as rot
 from flapshell.structure.newton import (
+    Linearization,
     MixedState,
     NewtonConvergenceError,
     NewtonFactor,
@@ -160,16 +161,12 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
     args = (u_n, v_n, a_n, thickness, coef, om, omd, off)
     lu, n_factor = (factor if newton.modified else None), 0
     u_prev, nr_prev, n_back, it = None, None, 0, 0
-    # mixed iteration: q~ of the first tangent, and the linearization (q(u_k), u_f,k, J) of the
-    # last update, from which q~ of the current iterate follows
+    # mixed iteration: q~ of the first tangent, and the linearization (at u_f,k) of the last
+    # update, from which q~ of the current iterate follows
     tri = model.triangles
     q_start = stress_guess.q if (newton.mixed and stress_guess is not None) else None
     jac = stress_guess.jac if (newton.mixed and stress_guess is not None) else None
     lin = None
-
-    def q_linear(u_f):
-        q_k, uf_k, jac_k = lin
-        return q_k + np.matmul(jac_k, (u_f - uf_k)[tri].reshape(-1, 18, 1))[..., 0]
 
     while True:
         r_int, u_f, part_norms, q_u = dynamic_residual(model.data, model.tri_jax, u, *args)
@@ -191,11 +188,11 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
             stress = MixedState(np.asarray(q_u), jac) if newton.mixed and jac is not None else None
             if newton.final_update and lu is not None:
                 if stress is not None:
-                    lin = (stress.q, u_f, jac)
+                    lin = Linearization(stress.q, u_f, jac)
                 u = u + model.to_full(lu.solve(-rf))
                 it += 1
                 if stress is not None:
-                    stress = MixedState(q_linear((1.0 - af) * u + af * u_n), jac)
+                    stress = MixedState(lin.at((1.0 - af) * u + af * u_n, tri), jac)
             break
         if it == newton.max_iter:
             raise NewtonConvergenceError(step_index, it, res_hist)
@@ -207,7 +204,7 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
         if lu is None or not newton.modified or slow:
             t0 = time.perf_counter()
             if newton.mixed:
-                q_s = q_linear(u_f) if lin is not None else (q_start if q_start is not None else np.asarray(q_u))
+                q_s = lin.at(u_f, tri) if lin is not None else (q_start if q_start is not None else np.asarray(q_u))
                 kt_e, jac = mixed_dynamic_tangents(model.data, model.tri_jax, u, *args, q_s)
                 jac = np.asarray(jac)
             else:
@@ -222,7 +219,7 @@ def gen_alpha_step(model, state: DynamicState, dt: float, *, params: GenAlphaPar
             n_factor += 1
         u_prev, nr_prev, n_back = u, nr, 0
         if newton.mixed and jac is not None:
-            lin = (np.asarray(q_u), u_f, jac)
+            lin = Linearization(np.asarray(q_u), u_f, jac)
         u = u + model.to_full(lu.solve(-rf))
         it += 1
     v_next, a_next = newmark_update(u, state.u, state.v, state.a, dt, beta, gamma)

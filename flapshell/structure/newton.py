@@ -113,6 +113,21 @@ class MixedState(NamedTuple):
     jac: np.ndarray
 
 
+class Linearization(NamedTuple):
+    """The local deformations q(d_k) (n_el, 18) at the nodal DOFs d_k (n_nodes, 6) and their
+    Jacobian J(d_k) (n_el, 18, 18): the mixed iteration's local deformations at a later
+    iterate d follow it, q~ = q(d_k) + J(d_k) (d - d_k) element by element (:meth:`at`).
+    """
+
+    q: np.ndarray
+    d: np.ndarray
+    jac: np.ndarray
+
+    def at(self, d, triangles) -> np.ndarray:
+        """(n_el, 18) q~ at the nodal DOFs ``d`` (n_nodes, 6); ``triangles`` (n_el, 3)."""
+        return self.q + np.matmul(self.jac, (d - self.d)[triangles].reshape(-1, 18, 1))[..., 0]
+
+
 @dataclass
 class StepReport:
     """Newton record of one step."""

@@ -17,7 +17,14 @@ import scipy.sparse.linalg as spla
 
 from flapshell.structure import corotational as cr
 from flapshell.structure import rotating as rot
-from flapshell.structure.newton import NewtonConvergenceError, as_load, load_derivative, restrict, stagnated
+from flapshell.structure.newton import (
+    Linearization,
+    NewtonConvergenceError,
+    as_load,
+    load_derivative,
+    restrict,
+    stagnated,
+)
 from flapshell.structure.residuals import mixed_static_residual_and_tangents, static_residual_and_tangents
 
 log = logging.getLogger(__name__)
@@ -118,10 +125,10 @@ def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion 
         """Newton from d at load factor lam: (d, iterations, residual history), or raises."""
         res_hist = []
         scale = None
-        lin = None  # (q(d_k), d_k, J(d_k)) of the last update
+        lin = None  # the linearization of the local deformations at the last update's d_k
         for it in range(max_iter + 1):
             if mixed and lin is not None:
-                q_s = lin[0] + np.matmul(lin[2], (d - lin[1])[tri].reshape(-1, 18, 1))[..., 0]
+                q_s = lin.at(d, tri)
                 r, kt_e, p, q_d, jac = mixed_static_residual_and_tangents(
                     model.data, model.tri_jax, jnp.asarray(d), thickness, lam, omega, offset, jnp.asarray(q_s))
             else:
@@ -149,7 +156,7 @@ def solve_static(model, load=None, *, n_steps: int = 10, frame: rot.FrameMotion 
             kt = model.pattern.assemble(kt_e)
             if callable(load) and load_jacobian is not None:
                 kt = kt - lam * restrict(model, load_derivative(load_jacobian, load, (lam, d)))
-            lin = (np.asarray(q_d), d, np.asarray(jac))
+            lin = Linearization(np.asarray(q_d), d, np.asarray(jac))
             d = d + model.to_full(spla.splu(kt.tocsc()).solve(-rf))
 
     lams, hist, iters, path = [0.0], [d.copy()], [], []
