@@ -6,20 +6,23 @@ pressure method's induced drag".
   chordwise panel) at k = 0.1, 0.2, 0.5 on 8 and 16 chordwise panels: errors of the mean
   thrust against Garrick (NACA Rep. 567), of the lift amplitude against Theodorsen (NACA Rep.
   496), of the mean power against Garrick, for both settings and the Kutta-Joukowski method;
+* the pitch about the quarter chord (alpha0 = 1 deg, the same wing and shedding) at k = 0.1,
+  0.2, 0.5, 2 on 4, 8, 16 chordwise panels: the same errors against Garrick and Theodorsen;
 * the rigid paper wing (16 x 8, 0.3 U dt) at 25, 50, 100, 200 steps per cycle, and on the
   lattices 8 x 4, 16 x 8, 32 x 16 at 50; the flexible wing (case 1) at 25-200 steps per cycle;
   all with the free vorticity's induced drag.
 
 Prints markdown rows as they come and writes results/induced_drag/study.json once, at the
 end (an interrupted study leaves no partial file). Usage:
-.venv/bin/python cases/induced_drag_study.py [--quick]   (--quick: k = 0.2 on 8 panels, the
-rigid wing at 25 and 50 steps only)
+.venv/bin/python cases/induced_drag_study.py [--quick]   (--quick: k = 0.2 on 8 panels, plunge
+and pitch, the rigid wing at 25 and 50 steps only)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -35,7 +38,8 @@ VARIANTS = (("pressure", "streamwise"), ("pressure", "free-vorticity"), ("kutta-
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="k = 0.2 on 8 panels; the rigid wing at 25 and 50 steps")
+    ap.add_argument("--quick", action="store_true",
+                    help="k = 0.2 on 8 panels (plunge, pitch); the rigid wing at 25 and 50 steps")
     args = ap.parse_args()
     setup()
     rows: list[dict] = []
@@ -50,6 +54,17 @@ def main() -> None:
                 keep({"case": "plunge", "k": k, "n_chord": nc, "force_method": method, "induced_drag": drag,
                       **{f"{q}_error": e for q, e in err.items()}})
                 print(f"| plunge k = {k} | {nc} | {method}, {drag} | C_T {100 * err['CT']:+.2f} % | "
+                      f"C_L amplitude {100 * err['CL_amp']:+.2f} % | C_P {100 * err['CP']:+.2f} % |", flush=True)
+    a0 = math.radians(1.0)
+    for k in (0.2,) if args.quick else (0.1, 0.2, 0.5, 2.0):
+        th = va.quarter_chord_theory(k, alpha0=a0)
+        for nc in (8,) if args.quick else (4, 8, 16):
+            for method, drag in VARIANTS:
+                r = va.pitch(method, k=k, nc=nc, steps_per_cycle=10 * nc, induced_drag=drag)
+                err = {q: r[q] / th[q] - 1.0 for q in ("CT", "CL_amp", "CP")}
+                keep({"case": "pitch", "k": k, "n_chord": nc, "force_method": method, "induced_drag": drag,
+                      "CT": r["CT"], "CT_garrick": th["CT"], **{f"{q}_error": e for q, e in err.items()}})
+                print(f"| pitch k = {k} | {nc} | {method}, {drag} | C_T {100 * err['CT']:+.2f} % | "
                       f"C_L amplitude {100 * err['CL_amp']:+.2f} % | C_P {100 * err['CP']:+.2f} % |", flush=True)
     runs = [("rigid", run_rigid, {"time": {"steps_per_cycle": spc}}) for spc in
             ((25, 50) if args.quick else (25, 50, 100, 200))]

@@ -27,7 +27,7 @@ from flapshell.optimize.case import optimize_case
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.mma import MMASettings
 from flapshell.optimize.problems import PROBLEMS, describe_active, with_stress_limit
-from flapshell.optimize.reproduce import reproduce
+from flapshell.optimize.reproduce import FULL_MAX_ITER, QUICK_MAX_ITER, reproduce
 from flapshell.sensitivity import SOLVE_FAILURES
 from flapshell.sensitivity.stress import WINDOWS
 
@@ -176,7 +176,8 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
     r.add_argument("--quick", action="store_true",
                    help="coarse mesh, few steps and iterations (a pipeline check, minutes)")
     r.add_argument("--max-iter", type=positive_int("--max-iter"), metavar="K",
-                   help="MMA iterations per optimization (default 3 with --quick, else 50)")
+                   help=f"MMA iterations per optimization (default {QUICK_MAX_ITER} with --quick, "
+                        f"else {FULL_MAX_ITER})")
     r.add_argument("--out", metavar="DIR", default="results/reproduce",
                    help="output folder (default results/reproduce)")
     r.add_argument("--case", type=int, choices=CASES, action="append",

@@ -12,8 +12,8 @@ The functions here compute one case each and return plain numbers; the tests
 * Impulsively started wing: the added-mass impulse rho pi c^2/4 U alpha per unit span of the
   sudden start and Wagner's indicial lift (Katz & Plotkin section 13.7; R.T. Jones'
   approximation of Wagner's function, NACA Report 681).
-* Harmonic plunge: Theodorsen (NACA Report 496) lift and Garrick (NACA Report 567) mean
-  thrust and power in the two-dimensional limit.
+* Harmonic plunge and pitch about the quarter chord: Theodorsen (NACA Report 496) lift and
+  Garrick (NACA Report 567) mean thrust and power in the two-dimensional limit.
 """
 
 from __future__ import annotations
@@ -183,14 +183,48 @@ def pitch_lift_phasor(k: float, alpha0: float) -> complex:
     return (math.pi * (1j * k - 0.5 * k * k) + 2.0 * math.pi * theodorsen(k) * (1.0 + 1j * k)) * (-1j * alpha0)
 
 
+def quarter_chord_theory(k: float, h0_over_b: float = 0.0, alpha0: float = 0.0) -> dict[str, complex | float]:
+    """2-D flat plate in plunge h = h0 sin(omega t) (up positive) and pitch
+    alpha = alpha0 sin(omega t) about the quarter chord (nose up positive): Theodorsen's lift
+    (NACA Report 496) and Garrick's mean thrust and power (NACA Report 567), coefficients on the
+    chord c = 2b, k = omega b / U.
+
+    Theodorsen's axis is a = -1/2 here. Garrick's propulsive force is the leading-edge suction
+    pi rho b S^2, with S = (sqrt 2 / 2) (2 C(k) Q - b alpha'), less the normal force's component
+    against the flight direction, L alpha; Q = U alpha - h' + b (1/2 - a) alpha' is the
+    quasi-steady normal velocity at the three-quarter chord. The power is -L h' - M alpha',
+    with the moment about the quarter chord M = -pi rho b^3 (U alpha' + 3/8 b alpha'' - h''/2)
+    (the circulatory lift acts at the quarter chord and has no moment there). The mean of a
+    product of two harmonics X, Y (complex amplitudes) is Re(X conj(Y)) / 2.
+
+    Returns ``CL`` (the complex amplitude of C_L), ``CL_amp``, ``CT`` and ``CP``; in plunge
+    alone they are :func:`plunge_theory`'s, in pitch alone ``CL`` is :func:`pitch_lift_phasor`
+    and ``CP`` = pi k^2 alpha0^2 / 2.
+    """
+    C = theodorsen(k)
+    # b = U = rho = 1; X = Re(x e^(i omega t)), omega = k
+    h, al = -1j * h0_over_b, -1j * alpha0
+    h_dot, al_dot = 1j * k * h, 1j * k * al
+    h_ddot, al_ddot = 1j * k * h_dot, 1j * k * al_dot
+    Q = al - h_dot + al_dot
+    lift = math.pi * (-h_ddot + al_dot + 0.5 * al_ddot) + 2.0 * math.pi * C * Q    # L / (rho U^2 b)
+    moment = -math.pi * (al_dot + 0.375 * al_ddot - 0.5 * h_ddot)                 # M / (rho U^2 b^2)
+    s = (math.sqrt(2.0) / 2.0) * (2.0 * C * Q - al_dot)
+    thrust = 0.5 * math.pi * abs(s) ** 2 - 0.5 * (lift * np.conj(al)).real
+    power = -0.5 * (lift * np.conj(h_dot)).real - 0.5 * (moment * np.conj(al_dot)).real
+    return {"CL": complex(lift), "CL_amp": abs(lift), "CT": float(thrust), "CP": float(power)}
+
+
 def pitch(force_method: str = "pressure", k: float = 0.2, alpha0_deg: float = 1.0, nc: int = 8, ns: int = 16,
           half_span: float = 8.0, steps_per_cycle: int = 80, n_cycles: int = 4,
-          shedding_fraction: float | None = 0.3) -> dict[str, complex | float]:
-    """Small-amplitude harmonic pitch about the quarter chord of an AR = 16 flat wing; the lift
+          shedding_fraction: float | None = 0.3, induced_drag: str = "streamwise") -> dict[str, complex | float]:
+    """Small-amplitude harmonic pitch about the quarter chord of an AR = 16 flat wing; the loads
     of the section at the symmetry plane, as for :func:`plunge`.
 
     Returns ``CL`` (the complex amplitude of C_L on the chord, :func:`first_harmonic` of the
-    last cycle, referred to alpha = alpha0 sin(omega t)) and its amplitude ``CL_amp``.
+    last cycle, referred to alpha = alpha0 sin(omega t)), its amplitude ``CL_amp``, and the
+    last cycle's mean thrust ``CT`` and power ``CP`` (the rate of work of the section's nodal
+    forces on the fluid) on the chord.
     """
     chord, U = 1.0, 1.0
     a0 = math.radians(alpha0_deg)
@@ -210,20 +244,25 @@ def pitch(force_method: str = "pressure", k: float = 0.2, alpha0_deg: float = 1.
         V[..., 2] = -dx * math.cos(al) * al_dot
         return P, V
 
-    t, f_root = _root_section_loads(motion, force_method, nc, ns, half_span, T / steps_per_cycle,
-                                    steps_per_cycle * n_cycles, shedding_fraction)
+    t, f_root, f_nodes = _root_section_loads(motion, force_method, nc, ns, half_span, T / steps_per_cycle,
+                                             steps_per_cycle * n_cycles, shedding_fraction, induced_drag,
+                                             nodes=True)
+    V_root = np.stack([motion(ti)[1][:, 0, :] for ti in t])
+    cp = -np.einsum("tik,tik->t", f_nodes, V_root) / U
     last = slice(-steps_per_cycle, None)
     X = first_harmonic(t[last], f_root[last, 2], omega)
-    return {"CL": X, "CL_amp": abs(X)}
+    return {"CL": X, "CL_amp": abs(X), "CT": float(-f_root[last, 0].mean()), "CP": float(cp[last].mean())}
 
 
 def _root_section_loads(motion, force_method: str, nc: int, ns: int, half_span: float, dt: float, n: int,
-                        shedding_fraction: float | None,
-                        induced_drag: str = "streamwise") -> tuple[np.ndarray, np.ndarray]:
+                        shedding_fraction: float | None, induced_drag: str = "streamwise",
+                        nodes: bool = False):
     """The times (n,) and the force coefficients (n, 3) per unit span, on the chord, of the
     symmetry-plane section of the unit-chord flat wing moved by ``motion`` in a unit free stream
     (no free wake rows; ``shedding_fraction`` None sheds a quarter panel behind the trailing
-    edge, a number that fraction of U dt; ``induced_drag`` as ``aero.induced_drag``).
+    edge, a number that fraction of U dt; ``induced_drag`` as ``aero.induced_drag``). With
+    ``nodes``, also the section's nodal forces (n, nc+1, 3) in the same units, whose sum is the
+    second array.
     """
     chord, U = 1.0, 1.0
     te = QUARTER_PANEL if shedding_fraction is None else step_fraction(shedding_fraction, U, dt, chord / nc)
@@ -232,7 +271,10 @@ def _root_section_loads(motion, force_method: str, nc: int, ns: int, half_span: 
     h = march(motion, n, dt, prm, ns)
     db = half_span / ns
     q = 0.5 * U * U
-    return h.t, 2.0 * h.nodal_forces[:, :, 0, :].sum(axis=1) / (q * chord * db)
+    f_root = 2.0 * h.nodal_forces[:, :, 0, :].sum(axis=1) / (q * chord * db)
+    if nodes:
+        return h.t, f_root, 2.0 * h.nodal_forces[:, :, 0, :] / (q * chord * db)
+    return h.t, f_root
 
 
 def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.1, nc: int = 4,
@@ -332,6 +374,16 @@ def cases(quick: bool = True) -> list[Record]:
         recs.append(Record(f"plunge k=0.2 {fm} lift amplitude", "CL_amp", th["CL_amp"], p["CL_amp"], 0.03, src))
         recs.append(Record(f"plunge k=0.2 {fm} mean thrust", "CT", th["CT"], p["CT"], tol_t, src))
         recs.append(Record(f"plunge k=0.2 {fm} mean power", "CP", th["CP"], p["CP"], 0.03, src))
+
+    if not quick:
+        thp = quarter_chord_theory(0.2, alpha0=math.radians(1.0))
+        src = "Theodorsen NACA Rep. 496 / Garrick NACA Rep. 567 (pitch about the quarter chord)"
+        for fm, drag in (("kutta-joukowski", "streamwise"), ("pressure", "free-vorticity")):
+            p = pitch(fm, k=0.2, nc=16, steps_per_cycle=160, induced_drag=drag)
+            name = f"pitch k=0.2 {fm}" + (", free-vorticity drag" if fm == "pressure" else "")
+            recs.append(Record(f"{name} lift amplitude", "CL_amp", thp["CL_amp"], p["CL_amp"], 0.02, src))
+            recs.append(Record(f"{name} mean thrust", "CT", thp["CT"], p["CT"], 0.07, src))
+            recs.append(Record(f"{name} mean power", "CP", thp["CP"], p["CP"], 0.12, src))
 
     mir = mirror_equivalence()
     recs.append(Record("mirror wing = explicit full span", "max rel. force diff", 0.0, mir["rel_diff"], 1e-9,

@@ -1,4 +1,4 @@
-"""Vortex lattice verification ladder: steady wing, impulsive start, harmonic plunge, mirror wing.
+"""Vortex lattice verification ladder: steady wing, impulsive start, harmonic plunge and pitch, mirror wing.
 
 Each test states its reference; tolerances are physics agreement (percent), not regression.
 """
@@ -155,9 +155,63 @@ def test_pitch_about_the_quarter_chord_against_theodorsen(method):
     r = p["CL"] / th
     assert abs(abs(r) - 1) < 0.01
     assert abs(math.degrees(np.angle(r))) < 3.0
+    # Garrick's mean drag and power (NACA Rep. 567), within this lattice's first-order error
+    # (measured: power +10 % pressure, +26 % Kutta-Joukowski; drag +13 % Kutta-Joukowski; the
+    # pressure method's streamwise induced drag gives half the drag, the slow test)
+    g = va.quarter_chord_theory(0.1, alpha0=math.radians(1.0))
+    assert g["CP"] < p["CP"] < (1.15 if method == "pressure" else 1.3) * g["CP"]
+    if method == "kutta-joukowski":
+        assert 1.0 < p["CT"] / g["CT"] < 1.2
     q = va.plunge(method, k=0.2, nc=8, steps_per_cycle=80, shedding_fraction=0.3)
     rq = q["CL"] / va.plunge_lift_phasor(0.2, 0.2)
     assert abs(math.degrees(np.angle(rq))) < 3.0 and abs(abs(rq) - 1) < 0.03
+
+
+def test_quarter_chord_theory_reduces_to_the_closed_forms():
+    """Garrick's thrust and power of the plunge-and-pitch plate (NACA Rep. 567, axis a = -1/2):
+    in plunge alone the closed forms of the plunge (lift amplitude, C_T = pi k^2 (h0/b)^2
+    (F^2 + G^2), C_P = pi k^2 (h0/b)^2 F) and Theodorsen's lift phasor; in pitch alone
+    Theodorsen's lift, the power pi k^2 alpha0^2 / 2 of the non-circulatory moment (the
+    circulatory lift acts at the quarter chord), and a wake that takes energy (C_P > C_T);
+    the quarter-chord pitch makes drag at k = 0.5 and thrust at k = 2.
+    """
+    a0 = math.radians(1.0)
+    for k in (0.1, 0.2, 0.5, 2.0):
+        g, th = va.quarter_chord_theory(k, h0_over_b=0.2), va.plunge_theory(k, 0.2)
+        for q in ("CL_amp", "CT", "CP"):
+            assert g[q] == pytest.approx(th[q], rel=1e-14)
+        assert abs(g["CL"] - va.plunge_lift_phasor(k, 0.2)) < 1e-14
+        p = va.quarter_chord_theory(k, alpha0=a0)
+        assert abs(p["CL"] - va.pitch_lift_phasor(k, a0)) < 1e-14
+        assert p["CP"] == pytest.approx(0.5 * math.pi * k * k * a0 * a0, rel=1e-14)
+        assert p["CP"] > p["CT"]
+    assert va.quarter_chord_theory(0.5, alpha0=a0)["CT"] < 0 < va.quarter_chord_theory(2.0, alpha0=a0)["CT"]
+
+
+@pytest.mark.slow
+def test_pitch_thrust_and_power_converge_to_garrick_under_chordwise_refinement():
+    """Pitch about the quarter chord, alpha = 1 deg sin(omega t), k = 0.2 (AR = 16, 0.3 U dt
+    shedding, 4, 8, 16 chordwise panels with 10 steps per cycle per panel, the root section):
+    the mean thrust (a drag at this frequency) converges to Garrick's (NACA Rep. 567) at about
+    first order with the Kutta-Joukowski loads and with the pressure method's free-vorticity
+    induced drag (measured +17.6, +9.5, +5.2 % and +25.3, +12.3, +6.0 %), its Richardson limit
+    within 2 % of the theory (+0.3 % and +0.1 %); the power falls towards Garrick's too
+    (+27.8, +17.3, +10.4 % and +12.1, +8.6, +5.8 %). With the paper's streamwise induced drag
+    the pressure method's drag is about half the theory's and moves away from it
+    (docs/verification.md, "Thrust and power of the pitch").
+    """
+    th = va.quarter_chord_theory(0.2, alpha0=math.radians(1.0))
+    for method, drag in (("kutta-joukowski", "streamwise"), ("pressure", "free-vorticity")):
+        runs = [va.pitch(method, k=0.2, nc=nc, steps_per_cycle=10 * nc, induced_drag=drag) for nc in (4, 8, 16)]
+        e = [r["CT"] / th["CT"] - 1 for r in runs]
+        assert e[0] > e[1] > e[2] > 0 and e[2] < 0.07, (method, e)
+        p = math.log2((e[0] - e[1]) / (e[1] - e[2]))
+        assert 0.7 < p < 1.3, (method, e)
+        assert abs(e[2] - (e[1] - e[2]) / (2.0**p - 1.0)) < 0.02, (method, e)
+        ep = [r["CP"] / th["CP"] - 1 for r in runs]
+        assert ep[0] > ep[1] > ep[2] > 0 and ep[2] < 0.12, (method, ep)
+    q = [va.pitch("pressure", k=0.2, nc=nc, steps_per_cycle=10 * nc)["CT"] / th["CT"] for nc in (8, 16)]
+    assert q[1] < q[0] < 0.5, q
 
 
 def test_theodorsen_function_known_values():
