@@ -261,8 +261,8 @@ def _root_section_loads(motion, force_method: str, nc: int, ns: int, half_span: 
     symmetry-plane section of the unit-chord flat wing moved by ``motion`` in a unit free stream
     (no free wake rows; ``shedding_fraction`` None sheds a quarter panel behind the trailing
     edge, a number that fraction of U dt; ``induced_drag`` as ``aero.induced_drag``). With
-    ``nodes``, also the section's nodal forces (n, nc+1, 3) in the same units, whose sum is the
-    second array.
+    ``nodes``, also the section's nodal forces (n, nc+1, 3) in the same units (summed over the
+    nodes, the second array).
     """
     chord, U = 1.0, 1.0
     te = QUARTER_PANEL if shedding_fraction is None else step_fraction(shedding_fraction, U, dt, chord / nc)
