@@ -122,6 +122,25 @@ def test_plunge_converges_to_theodorsen_under_chordwise_refinement(k):
         assert r["CT"] == pytest.approx(th["CT"], rel=0.02 if k < 0.3 else 0.035), nc
 
 
+@pytest.mark.slow
+def test_plunge_lift_at_k05_extrapolates_to_theodorsen_within_one_percent():
+    """Plunge at k = 0.5 (pressure loads, 0.3 U dt shedding, AR = 16, h0 = 0.1 c) on 8, 16, 32
+    chordwise panels with 10 steps per cycle per panel: the lattice is still 2.9 % above
+    Theodorsen's lift amplitude (NACA Rep. 496) at 32 panels, but the error falls at first order
+    (measured +8.66, +4.96, +2.88 %, order 0.83) and its Richardson limit lies within 1 % of the
+    theory (measured +0.21 %), as does the mean power's against Garrick (NACA Rep. 567; +7.93,
+    +4.50, +2.59 %, limit +0.19 %). About 7 minutes on one core.
+    """
+    th = va.plunge_theory(0.5, 0.2)
+    runs = [va.plunge("pressure", k=0.5, nc=nc, steps_per_cycle=10 * nc, shedding_fraction=0.3) for nc in (8, 16, 32)]
+    for q in ("CL_amp", "CP"):
+        e = [r[q] / th[q] - 1 for r in runs]
+        assert e[0] > e[1] > e[2] > 0, (q, e)
+        p = math.log2((e[0] - e[1]) / (e[1] - e[2]))
+        assert 0.6 < p < 1.2, (q, e)
+        assert abs(e[2] + (e[2] - e[1]) / (2.0**p - 1.0)) < 0.01, (q, e)
+
+
 def test_free_vorticity_induced_drag_gives_garrick_thrust():
     """The pressure method with ``aero.induced_drag = "free-vorticity"`` (the induced drag in
     the velocity of all the free vortices, the wake's spanwise shed ones included): plunge at
