@@ -28,6 +28,8 @@ def test_simulate_rigid_cli(tmp_path, capsys):
     aero_cfg = s["config"]["aero"]
     assert aero_cfg["induced_drag"] == "free-vorticity" and aero_cfg["shedding"] == "step-fraction"
     assert "CT_ave" in capsys.readouterr().out
+    # without the flag the run keeps its configuration's induced drag (the paper's by default)
+    assert getattr(make_parser().parse_args(["simulate", "--rigid"]), "induced_drag", None) is None
 
 
 

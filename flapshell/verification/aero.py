@@ -271,10 +271,9 @@ def _root_section_loads(motion, force_method: str, nc: int, ns: int, half_span: 
     h = march(motion, n, dt, prm, ns)
     db = half_span / ns
     q = 0.5 * U * U
-    f_root = 2.0 * h.nodal_forces[:, :, 0, :].sum(axis=1) / (q * chord * db)
-    if nodes:
-        return h.t, f_root, 2.0 * h.nodal_forces[:, :, 0, :] / (q * chord * db)
-    return h.t, f_root
+    f_section = h.nodal_forces[:, :, 0, :]
+    f_root = 2.0 * f_section.sum(axis=1) / (q * chord * db)
+    return (h.t, f_root, 2.0 * f_section / (q * chord * db)) if nodes else (h.t, f_root)
 
 
 def plunge(force_method: str = "pressure", k: float = 0.2, h0_over_c: float = 0.1, nc: int = 4,

@@ -23,7 +23,12 @@ def coarse_thickness(seed: int = 0) -> np.ndarray:
 
 @pytest.fixture(scope="session")
 def coarse_run():
-    run = simulate_coupled(coarse_config(), thickness=coarse_thickness())
+    return stored_run(coarse_config())
+
+
+def stored_run(cfg):
+    """The coupled run of ``cfg`` at :func:`coarse_thickness` and its step relations."""
+    run = simulate_coupled(cfg, thickness=coarse_thickness())
     return {"run": run, "relations": step_relations(run)}
 
 
@@ -40,8 +45,7 @@ def kutta_joukowski_config():
 
 @pytest.fixture(scope="session")
 def coarse_run_kj():
-    run = simulate_coupled(kutta_joukowski_config(), thickness=coarse_thickness())
-    return {"run": run, "relations": step_relations(run)}
+    return stored_run(kutta_joukowski_config())
 
 
 def free_vorticity_config():
@@ -51,5 +55,4 @@ def free_vorticity_config():
 
 @pytest.fixture(scope="session")
 def coarse_run_fv():
-    run = simulate_coupled(free_vorticity_config(), thickness=coarse_thickness())
-    return {"run": run, "relations": step_relations(run)}
+    return stored_run(free_vorticity_config())
