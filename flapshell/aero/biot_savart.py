@@ -567,6 +567,24 @@ def _row_sums(acc, m):
     return s0, s1, s2, s3, s4, s5
 
 
+@nb.njit(inline="always", fastmath=FASTMATH)
+def _row_sums7(acc, m, s6):
+    """:func:`_row_sums` of rows 0-5 and ``s6`` plus the sum of row 6, in one loop: seven
+    independent chains of additions, each in the order of its own loop (the same bits as a
+    separate loop for row 6, without its wait on one chain).
+    """
+    s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+    for j in range(m):
+        s0 += acc[0, j]
+        s1 += acc[1, j]
+        s2 += acc[2, j]
+        s3 += acc[3, j]
+        s4 += acc[4, j]
+        s5 += acc[5, j]
+        s6 += acc[6, j]
+    return s0, s1, s2, s3, s4, s5, s6
+
+
 @nb.njit(parallel=True, fastmath=FASTMATH, cache=True)
 def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member, n_chunks, skip_ptr, skip_pts,
                                 points_bar, seg_bar):
@@ -639,9 +657,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
                     q[0, j] += g * gpx
                     q[1, j] += g * gpy
                     q[2, j] += g * gpz
-                sax, say, saz, sbx, sby, sbz = _row_sums(acc, m)
-                for j in range(m):
-                    sg += acc[6, j]
+                sax, say, saz, sbx, sby, sbz, sg = _row_sums7(acc, m, sg)
                 o = 3 * img
                 seg_bar[c, s, o] += g * sax
                 seg_bar[c, s, o + 1] += g * sy * say
