@@ -32,6 +32,33 @@ def test_simulate_rigid_cli(tmp_path, capsys):
     assert getattr(make_parser().parse_args(["simulate", "--rigid"]), "induced_drag", None) is None
 
 
+def test_shedding_flags_reach_the_config_and_check_their_use(tmp_path, capsys):
+    """--shedding and --shedding-fraction set aero.shedding and aero.shedding_fraction; the
+    fraction outside (0, 1], or without the step-fraction shedding, is a clear error before any
+    work.
+    """
+    from flapshell.cli.options import build_config
+
+    p = make_parser()
+    cfg = build_config(p.parse_args(["simulate", "--shedding", "step-fraction", "--shedding-fraction", "0.25"]))
+    assert cfg.aero.shedding == "step-fraction" and cfg.aero.shedding_fraction == 0.25
+    assert build_config(p.parse_args(["simulate", "--shedding", "quarter-panel"])).aero.shedding == "quarter-panel"
+    toml = tmp_path / "c.toml"
+    toml.write_text("[aero]\nshedding = \"step-fraction\"\n")
+    assert build_config(p.parse_args(["sweep", "--set", "aero.core_radius=1e-6", "--config", str(toml),
+                                      "--shedding-fraction", "0.5"])).aero.shedding_fraction == 0.5
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--rigid", "--shedding-fraction", "1.5"])
+    assert e.value.code == 2
+    assert "--shedding-fraction must lie in (0, 1], got 1.5" in capsys.readouterr().err
+    out = tmp_path / "never"
+    rc = main(["simulate", "--rigid", "--shedding-fraction", "0.2", "--out", str(out), "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--shedding-fraction" in err and "--shedding step-fraction" in err
+    assert not out.exists()
+
+
 
 @pytest.mark.parametrize("text, needle", [
     ("[wing]\nchord = -1.0\n", "wing.chord"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from flapshell.config import CASES, FORCE_METHODS, INDUCED_DRAG, Config, ConfigError, with_overrides
+from flapshell.config import CASES, FORCE_METHODS, INDUCED_DRAG, SHEDDING, Config, ConfigError, with_overrides
 from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers, available_cores
 
 
@@ -35,8 +35,8 @@ def open_unit_float(name: str):
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """The flags of one run's configuration, as :func:`build_config` reads them: ``--case``,
-    ``--config``, ``--thickness``, ``--force-method``, ``--induced-drag``, ``--cycles``,
-    ``--steps-per-cycle``.
+    ``--config``, ``--thickness``, ``--force-method``, ``--induced-drag``, ``--shedding``,
+    ``--shedding-fraction``, ``--cycles``, ``--steps-per-cycle``.
     """
     parser.add_argument("--case", type=int, choices=CASES, help="clamped-boundary case (paper section 5)")
     parser.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
@@ -45,6 +45,13 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
     parser.add_argument("--induced-drag", choices=INDUCED_DRAG,
                         help="velocity in the pressure method's induced drag (aero.induced_drag)")
+    parser.add_argument("--shedding", choices=SHEDDING,
+                        help="where the newest wake row is shed (aero.shedding)")
+    parser.add_argument("--shedding-fraction", metavar="F",
+                        type=checked("--shedding-fraction", float, "a number", lambda v: 0.0 < v <= 1.0,
+                                     "lie in (0, 1]"),
+                        help="with --shedding step-fraction: the fraction of U dt behind the trailing edge "
+                             "(aero.shedding_fraction)")
     parser.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
     parser.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
                         help="time steps per cycle")
@@ -61,6 +68,14 @@ def build_config(args: argparse.Namespace) -> Config:
         aero_over["force_method"] = args.force_method
     if getattr(args, "induced_drag", None):
         aero_over["induced_drag"] = args.induced_drag
+    if getattr(args, "shedding", None):
+        aero_over["shedding"] = args.shedding
+    if getattr(args, "shedding_fraction", None) is not None:
+        if aero_over.get("shedding", cfg.aero.shedding) != "step-fraction":
+            raise ConfigError("--shedding-fraction applies to aero.shedding = 'step-fraction' only "
+                              f"(this run's is {aero_over.get('shedding', cfg.aero.shedding)!r}); "
+                              "add --shedding step-fraction")
+        aero_over["shedding_fraction"] = args.shedding_fraction
     if aero_over:
         overrides["aero"] = aero_over
     time_over = {}
