@@ -71,10 +71,10 @@ def build_config(args: argparse.Namespace) -> Config:
     if getattr(args, "shedding", None):
         aero_over["shedding"] = args.shedding
     if getattr(args, "shedding_fraction", None) is not None:
-        if aero_over.get("shedding", cfg.aero.shedding) != "step-fraction":
-            raise ConfigError("--shedding-fraction applies to aero.shedding = 'step-fraction' only "
-                              f"(this run's is {aero_over.get('shedding', cfg.aero.shedding)!r}); "
-                              "add --shedding step-fraction")
+        shedding = aero_over.get("shedding", cfg.aero.shedding)
+        if shedding != "step-fraction":
+            raise ConfigError(f"--shedding-fraction applies to aero.shedding = 'step-fraction' only (this run's "
+                              f"is {shedding!r}); add --shedding step-fraction")
         aero_over["shedding_fraction"] = args.shedding_fraction
     if aero_over:
         overrides["aero"] = aero_over
