@@ -551,27 +551,12 @@ def _store_ends(acc, j, gax, gay, gaz, gbx, gby, gbz):
 
 
 @nb.njit(inline="always", fastmath=FASTMATH)
-def _row_sums(acc, m):
-    """Sums over the first ``m`` columns of rows 0-5 of ``acc``: a segment's end-point
-    cotangents from the per-point terms that the VJP kernels store in their vectorized loop
-    (summing inside it would need ``reassoc``, which FASTMATH leaves out).
-    """
-    s0 = s1 = s2 = s3 = s4 = s5 = 0.0
-    for j in range(m):
-        s0 += acc[0, j]
-        s1 += acc[1, j]
-        s2 += acc[2, j]
-        s3 += acc[3, j]
-        s4 += acc[4, j]
-        s5 += acc[5, j]
-    return s0, s1, s2, s3, s4, s5
-
-
-@nb.njit(inline="always", fastmath=FASTMATH)
-def _row_sums7(acc, m, s6):
-    """:func:`_row_sums` of rows 0-5 and ``s6`` plus the sum of row 6, in one loop: seven
-    independent chains of additions, each in the order of its own loop (the same bits as a
-    separate loop for row 6, without its wait on one chain).
+def _row_sums(acc, m, s6):
+    """Sums over the first ``m`` columns of rows 0-5 of ``acc``, and ``s6`` plus the sum of row
+    6: a segment's end-point cotangents (and the circulation's) from the per-point terms that
+    the VJP kernels store in their vectorized loop (summing inside it would need ``reassoc``,
+    which FASTMATH leaves out). Seven independent chains of additions in one loop, each summed
+    in the order of the points.
     """
     s0 = s1 = s2 = s3 = s4 = s5 = 0.0
     for j in range(m):
@@ -657,7 +642,7 @@ def _velocities_vjp_sets_kernel(points, a, b, gamma, eps2, mirror, v_bar, member
                     q[0, j] += g * gpx
                     q[1, j] += g * gpy
                     q[2, j] += g * gpz
-                sax, say, saz, sbx, sby, sbz, sg = _row_sums7(acc, m, sg)
+                sax, say, saz, sbx, sby, sbz, sg = _row_sums(acc, m, sg)
                 o = 3 * img
                 seg_bar[c, s, o] += g * sax
                 seg_bar[c, s, o + 1] += g * sy * say
@@ -684,7 +669,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
         m = ((c + 1) * n_p) // n_chunks - i0
         x = np.empty((6, m))  # p, n/(4 pi) of the block
         q = np.zeros((6, m))  # p_bar, normals_bar of the block
-        acc = np.empty((6, m))  # per-point terms of the segment's sums (_row_sums)
+        acc = np.zeros((7, m))  # per-point terms of the segment's sums (_row_sums; row 6 unused)
         for j in range(m):
             for k in range(3):
                 x[k, j] = points[i0 + j, k]
@@ -706,7 +691,7 @@ def _normal_influence_vjp_kernel(points, normals, a, b, eps2, mirror, A_bar_t, n
                     q[3, j] += wbar * ux
                     q[4, j] += wbar * uy
                     q[5, j] += wbar * uz
-                sax, say, saz, sbx, sby, sbz = _row_sums(acc, m)
+                sax, say, saz, sbx, sby, sbz, _ = _row_sums(acc, m, 0.0)
                 o = 3 * img
                 seg_bar[c, s, o] += sax
                 seg_bar[c, s, o + 1] += sy * say
