@@ -22,17 +22,20 @@ from pathlib import Path
 import numpy as np
 from _report import save
 
-PROBLEMS = ("max-thrust", "min-power")
+from flapshell.optimize.problems import PAPER_PROBLEMS, get_problem
+
+#: the summary entry of each objective
+ENTRY = {"CT": "CT_ave", "CP": "CP_ave", "eta": "eta"}
 
 
 def scaled_objective(summary: dict) -> float:
-    """The run's scaled objective at its optimum (the optimizer's f0)."""
-    base, opt = summary["baseline"], summary["optimum"]
-    if summary["problem"] == "max-thrust":
-        return -opt["CT_ave"] / base["CT_ave"]
-    if summary["problem"] == "min-power":
-        return opt["CP_ave"] / base["CP_ave"]
-    raise ValueError(f"problem {summary['problem']!r} is not one of {PROBLEMS}")
+    """The run's scaled objective at its optimum, the optimizer's f0: -f/f_0 where the problem
+    maximizes f, f/f_0 where it minimizes it (``flapshell.optimize.problems``).
+    """
+    problem = get_problem(summary["problem"])
+    key = ENTRY[problem.objective]
+    ratio = summary["optimum"][key] / summary["baseline"][key]
+    return -ratio if problem.maximize else ratio
 
 
 def thickness_mm(folder: Path) -> np.ndarray:
@@ -45,7 +48,7 @@ def compare(reference: Path, other: Path, tol: float) -> dict:
     """The comparison record of the two folders (module docstring)."""
     runs, missing = [], []
     for case in range(1, 5):
-        for problem in PROBLEMS:
+        for problem in PAPER_PROBLEMS:
             name = f"case{case}/{problem}"
             a, b = reference / name, other / name
             if not ((a / "summary.json").is_file() and (b / "summary.json").is_file()):
