@@ -43,6 +43,9 @@ def test_shedding_flags_reach_the_config_and_check_their_use(tmp_path, capsys):
     cfg = build_config(p.parse_args(["simulate", "--shedding", "step-fraction", "--shedding-fraction", "0.25"]))
     assert cfg.aero.shedding == "step-fraction" and cfg.aero.shedding_fraction == 0.25
     assert build_config(p.parse_args(["simulate", "--shedding", "quarter-panel"])).aero.shedding == "quarter-panel"
+    g = build_config(p.parse_args(["gradient", "--case", "1", "--force-method", "kutta-joukowski", "--shedding",
+                                   "step-fraction", "--shedding-fraction", "0.4"])).aero
+    assert (g.force_method, g.shedding, g.shedding_fraction) == ("kutta-joukowski", "step-fraction", 0.4)
     toml = tmp_path / "c.toml"
     toml.write_text("[aero]\nshedding = \"step-fraction\"\n")
     assert build_config(p.parse_args(["sweep", "--set", "aero.core_radius=1e-6", "--config", str(toml),
@@ -56,6 +59,9 @@ def test_shedding_flags_reach_the_config_and_check_their_use(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "--shedding-fraction" in err and "--shedding step-fraction" in err
+    assert not out.exists()
+    rc = main(["gradient", "--case", "1", "--shedding-fraction", "0.2", "--out", str(out), "--quiet"])
+    assert rc == 2 and "--shedding step-fraction" in capsys.readouterr().err
     assert not out.exists()
 
 

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from flapshell import runs
-from flapshell.cli.options import build_config, checked, positive_int
+from flapshell.cli.options import add_aero_options, build_config, checked, positive_int
 from flapshell.config import CASES
 from flapshell.io import read_thickness
 from flapshell.mesh import wing_mesh
@@ -62,6 +62,7 @@ def add_parser(subparsers) -> None:
                    default=0, metavar="K",
                    help="also compare with central finite differences along K random directions (2K more runs)")
     g.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
+    add_aero_options(g)
     g.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
     g.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
                    help="time steps per cycle")

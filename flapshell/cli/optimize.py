@@ -14,7 +14,9 @@ import sys
 from pathlib import Path
 
 from flapshell.cli.options import (
+    add_aero_options,
     add_worker_options,
+    base_config,
     build_config,
     checked,
     open_unit_float,
@@ -22,7 +24,7 @@ from flapshell.cli.options import (
     reporter,
     workers_of,
 )
-from flapshell.config import CASES, Config, ConfigError
+from flapshell.config import CASES, ConfigError
 from flapshell.optimize.case import optimize_case
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.mma import MMASettings
@@ -93,7 +95,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """``flapshell reproduce``: the eight optimizations, figures and tables.md."""
     s, status = _run(lambda: reproduce(
         Path(args.out), quick=args.quick, max_iter=args.max_iter, evaluate=args.evaluate_fn,
-        forward=args.forward_fn, cfg=Config.from_toml(args.config) if args.config else None,
+        forward=args.forward_fn, cfg=base_config(args),
         resume=args.resume, progress=reporter(args), cases=tuple(args.case) if args.case else CASES,
         workers=workers_of(args)))
     if status is not None:
@@ -167,6 +169,7 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                         "(flapshell.optimize.mma.MMASettings; on --resume, from the next "
                         "iteration on, recorded in the checkpoint and the summary)")
     o.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
+    add_aero_options(o)
     o.add_argument("--quiet", action="store_true", help="no progress output")
     o.set_defaults(func=cmd_optimize, evaluate_fn=evaluate, forward_fn=forward)
 
@@ -184,6 +187,7 @@ def add_parsers(subparsers, evaluate=None, forward=None) -> None:
                    help="run only this case (repeatable; default all four)")
     r.add_argument("--resume", action="store_true", help="continue interrupted optimizations")
     r.add_argument("--config", metavar="FILE", help="TOML file of base parameters (--quick coarsens it)")
+    add_aero_options(r)
     # a replaced evaluator or forward runner (tests) runs in this process: it need not pickle
     add_worker_options(r, default=1 if evaluate is not None or forward is not None else None)
     r.add_argument("--quiet", action="store_true", help="no progress output")

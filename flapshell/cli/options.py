@@ -42,6 +42,16 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML file of parameters (keys as in Config.to_toml())")
     parser.add_argument("--thickness", metavar="FILE",
                         help="element thicknesses (m): CSV or NPY, one value per element")
+    add_aero_options(parser)
+    parser.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
+    parser.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
+                        help="time steps per cycle")
+
+
+def add_aero_options(parser: argparse.ArgumentParser) -> None:
+    """The vortex-lattice flags, as :func:`aero_overrides` reads them: ``--force-method``,
+    ``--induced-drag``, ``--shedding``, ``--shedding-fraction``.
+    """
     parser.add_argument("--force-method", choices=FORCE_METHODS, help="aerodynamic load model")
     parser.add_argument("--induced-drag", choices=INDUCED_DRAG,
                         help="velocity in the pressure method's induced drag (aero.induced_drag)")
@@ -52,17 +62,13 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                                      "lie in (0, 1]"),
                         help="with --shedding step-fraction: the fraction of U dt behind the trailing edge "
                              "(aero.shedding_fraction)")
-    parser.add_argument("--cycles", type=positive_int("--cycles"), metavar="N", help="number of flapping cycles")
-    parser.add_argument("--steps-per-cycle", type=positive_int("--steps-per-cycle"), metavar="N",
-                        help="time steps per cycle")
 
 
-def build_config(args: argparse.Namespace) -> Config:
-    """The run config: defaults (paper Table 1), then --config FILE, then command-line flags."""
-    cfg = Config.from_toml(args.config) if args.config else Config()
-    overrides: dict = {}
-    if getattr(args, "case", None) is not None:
-        overrides["case"] = args.case
+def aero_overrides(args: argparse.Namespace, cfg: Config) -> dict:
+    """The ``aero`` overrides of the flags of :func:`add_aero_options` on top of ``cfg``; a
+    ``--shedding-fraction`` without the step-fraction shedding (from the flag or ``cfg``) is a
+    ConfigError naming both flags.
+    """
     aero_over = {}
     if getattr(args, "force_method", None):
         aero_over["force_method"] = args.force_method
@@ -76,6 +82,23 @@ def build_config(args: argparse.Namespace) -> Config:
             raise ConfigError(f"--shedding-fraction applies to aero.shedding = 'step-fraction' only (this run's "
                               f"is {shedding!r}); add --shedding step-fraction")
         aero_over["shedding_fraction"] = args.shedding_fraction
+    return aero_over
+
+
+def base_config(args: argparse.Namespace) -> Config:
+    """Defaults (paper Table 1), then --config FILE, then the vortex-lattice flags."""
+    cfg = Config.from_toml(args.config) if args.config else Config()
+    aero_over = aero_overrides(args, cfg)
+    return with_overrides(cfg, aero=aero_over) if aero_over else cfg
+
+
+def build_config(args: argparse.Namespace) -> Config:
+    """The run config: defaults (paper Table 1), then --config FILE, then command-line flags."""
+    cfg = Config.from_toml(args.config) if args.config else Config()
+    overrides: dict = {}
+    if getattr(args, "case", None) is not None:
+        overrides["case"] = args.case
+    aero_over = aero_overrides(args, cfg)
     if aero_over:
         overrides["aero"] = aero_over
     time_over = {}

@@ -11,6 +11,7 @@ import pytest
 from fake_physics import FakePhysics
 
 from flapshell.cli.optimize import add_parsers
+from flapshell.config import Config
 from flapshell.structure.newton import NewtonConvergenceError
 
 
@@ -139,6 +140,70 @@ def test_failed_solves_are_exit_3(tmp_path, coarse, capsys):
     rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--config", coarse,
               "--out", str(tmp_path / "b"), "--quiet"], Diverging())
     assert rc == 3 and "Newton did not converge" in capsys.readouterr().err
+
+
+class _RecordingPhysics(FakePhysics):
+    """The fake physics, recording the vortex-lattice settings of every run it is given."""
+
+    def __init__(self):
+        super().__init__()
+        self.aero = []
+
+    def evaluate(self, cfg, thickness, *, case=None, functions=("CT", "CP", "eta", "mass"),
+                 progress=None, stress_scale=None, stress_window=None):
+        self.aero.append(cfg.aero)
+        return super().evaluate(cfg, thickness, case=case, functions=functions, progress=progress,
+                                stress_scale=stress_scale, stress_window=stress_window)
+
+    def forward(self, cfg, thickness, out):
+        self.aero.append(cfg.aero)
+        return super().forward(cfg, thickness, out)
+
+
+def test_vortex_lattice_flags_reach_every_run_of_optimize_and_reproduce(tmp_path, coarse, capsys):
+    """--force-method, --induced-drag, --shedding and --shedding-fraction set the aero section
+    of the baseline, the evaluations and the verification of ``optimize`` and of every job of
+    ``reproduce`` (beside a --config file); without them the runs keep the configuration's.
+    """
+    flags = ["--force-method", "kutta-joukowski", "--induced-drag", "free-vorticity",
+             "--shedding", "step-fraction", "--shedding-fraction", "0.25"]
+    fp = _RecordingPhysics()
+    rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "3", "--config", coarse,
+              "--out", str(tmp_path / "o"), "--quiet", *flags], fp)
+    assert rc == 0 and len(fp.aero) >= 3
+    assert {(a.force_method, a.induced_drag, a.shedding, a.shedding_fraction) for a in fp.aero} == {
+        ("kutta-joukowski", "free-vorticity", "step-fraction", 0.25)}
+    # the settings are the run's: a resume with other lattice settings is refused before any work
+    fp = _RecordingPhysics()
+    rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "4", "--config", coarse,
+              "--out", str(tmp_path / "o"), "--quiet", "--resume"], fp)
+    assert rc == 2 and "config" in capsys.readouterr().err and fp.calls == 0
+    fp = _RecordingPhysics()
+    rc = run(["reproduce", "--quick", "--max-iter", "2", "--case", "3", "--out", str(tmp_path / "r"), "--quiet",
+              "--shedding", "step-fraction", "--induced-drag", "free-vorticity"], fp)
+    assert rc == 0 and len(fp.aero) >= 4
+    assert {(a.force_method, a.induced_drag, a.shedding) for a in fp.aero} == {
+        ("pressure", "free-vorticity", "step-fraction")}
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["config"]["aero"]["shedding"] == "step-fraction"
+    fp = _RecordingPhysics()
+    rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "2", "--config", coarse,
+              "--out", str(tmp_path / "d"), "--quiet"], fp)
+    assert rc == 0 and {a for a in fp.aero} == {Config.from_toml(coarse).aero}
+
+
+def test_shedding_fraction_without_step_fraction_is_exit_2_before_any_work(tmp_path, capsys):
+    """The fraction applies to the step-fraction shedding only: for optimize and reproduce,
+    as for simulate, an error naming both flags, with no evaluation and no results folder.
+    """
+    for argv in (["optimize", "--case", "1", "--problem", "max-thrust"], ["reproduce", "--quick"]):
+        fp = FakePhysics()
+        out = tmp_path / argv[0]
+        rc = run([*argv, "--shedding", "quarter-panel", "--shedding-fraction", "0.2", "--out", str(out),
+                  "--quiet"], fp)
+        err = capsys.readouterr().err
+        assert rc == 2 and "--shedding-fraction" in err and "--shedding step-fraction" in err
+        assert fp.calls == fp.forward_calls == 0 and not out.exists()
 
 
 def test_reproduce_command_quick(tmp_path, capsys):
