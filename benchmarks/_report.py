@@ -20,3 +20,15 @@ def save(name: str, out: dict) -> Path:
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"saved {path}")
     return path
+
+
+def paper_runs_aero() -> dict:
+    """The ``aero`` overrides of the recorded figures (``flapshell.config.PAPER_RUNS_AERO``);
+    empty for a flapshell without the lattice options (an old commit in an A/B run), whose only
+    discretization that is.
+    """
+    try:
+        from flapshell.config import PAPER_RUNS_AERO
+    except ImportError:
+        return {}
+    return dict(PAPER_RUNS_AERO)

@@ -17,7 +17,7 @@ import resource
 import time
 
 import numpy as np
-from _report import save
+from _report import paper_runs_aero, save
 
 import flapshell
 from flapshell.config import Config, with_overrides
@@ -27,7 +27,7 @@ from flapshell.runtime import setup
 
 def main() -> None:
     setup()
-    cfg = Config()
+    cfg = with_overrides(Config(), aero=paper_runs_aero())
     simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}))  # compile (one cycle)
     load0 = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), time.process_time()

@@ -27,7 +27,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from _report import machine, save
+from _report import machine, paper_runs_aero, save
 
 from flapshell.config import Config, with_overrides
 from flapshell.io import read_thickness
@@ -70,7 +70,7 @@ def main() -> None:
     tol = GRADIENT_SOLVER_TOL
     records = []
     for name, case, design, functions in DESIGNS:
-        cfg = with_overrides(Config(), case=case)
+        cfg = with_overrides(Config(), aero=paper_runs_aero(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
         x = None if design is None else read_thickness(DATA / design, 256)
         evaluate(with_overrides(cfg, time={"n_cycles": 1}), thickness=x, functions=functions,

@@ -22,7 +22,7 @@ import resource
 import time
 
 import numpy as np
-from _report import save
+from _report import paper_runs_aero, save
 
 import flapshell
 from flapshell.config import Config, with_overrides
@@ -36,7 +36,7 @@ def main() -> None:
     ap.add_argument("--force-method", choices=("pressure", "kutta-joukowski"), default="pressure")
     args = ap.parse_args()
     setup()
-    cfg = with_overrides(Config(), aero={"force_method": args.force_method})
+    cfg = with_overrides(Config(), aero={**paper_runs_aero(), "force_method": args.force_method})
     warm = simulate_coupled(with_overrides(cfg, time={"n_cycles": 1}))
     adjoint_gradients(warm, ("CT", "CP"))
     direct_derivatives(warm, np.ones((1, 256)) * 1e-5, ("CT", "CP"))

@@ -21,7 +21,7 @@ import os
 import platform
 import time
 
-from _report import save
+from _report import paper_runs_aero, save
 
 import flapshell
 from flapshell.parallel import Job, Workers, run_jobs
@@ -32,7 +32,7 @@ def evaluation(k: int) -> dict:
     from flapshell.config import Config, with_overrides
     from flapshell.sensitivity import evaluate
 
-    cfg = Config()
+    cfg = with_overrides(Config(), aero=paper_runs_aero())
     evaluate(with_overrides(cfg, time={"n_cycles": 1}), functions=("CT", "CP"))
     t0 = time.time()
     ev = evaluate(cfg, functions=("CT", "CP"))

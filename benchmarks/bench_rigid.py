@@ -19,6 +19,8 @@ import resource
 import time
 from pathlib import Path
 
+from _report import paper_runs_aero
+
 import flapshell
 from flapshell.config import Config, with_overrides
 from flapshell.runs import run_rigid
@@ -42,7 +44,7 @@ def profile_split(cfg: Config) -> dict[str, float]:
 
 def main() -> None:
     setup()
-    base = Config()
+    base = with_overrides(Config(), aero=paper_runs_aero())
     run_rigid(with_overrides(base, time={"n_cycles": 1, "steps_per_cycle": 10}))  # warm-up
     results = {"machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
                            "processor": platform.processor() or platform.machine(),

@@ -22,7 +22,7 @@ import subprocess
 import sys
 
 import numba
-from _report import save
+from _report import paper_runs_aero, save
 
 POLICIES = ("ACTIVE", "PASSIVE")
 
@@ -33,7 +33,7 @@ from flapshell.runtime import setup
 from flapshell.config import Config, with_overrides
 from flapshell.sensitivity import evaluate
 setup()
-cfg = with_overrides(Config(), case=3)
+cfg = with_overrides(Config(), aero=AERO, case=3)
 evaluate(with_overrides(cfg, time={"n_cycles": 1}), functions=("CT", "CP"))
 t0 = time.perf_counter()
 ev = evaluate(cfg, functions=("CT", "CP"))
@@ -50,7 +50,8 @@ print(json.dumps({"forward_s": ev.forward_time, "adjoint_s": ev.adjoint_time, "e
 def run_policy(policy: str) -> dict:
     """One evaluation in a fresh process with ``OMP_WAIT_POLICY=policy``; its JSON record."""
     env = {**os.environ, "OMP_WAIT_POLICY": policy}
-    out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, check=True)
+    child = _CHILD.replace("AERO", repr(paper_runs_aero()))
+    out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

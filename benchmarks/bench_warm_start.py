@@ -25,7 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from _report import machine, save
+from _report import machine, paper_runs_aero, save
 
 from flapshell.config import Config, with_overrides
 from flapshell.coupling import coefficient_summary, coupled_histories, simulate_coupled
@@ -88,7 +88,7 @@ def main() -> None:
     records = []
     warmed_up = False
     for case, run_name, k in PAIRS:
-        cfg = with_overrides(Config(), case=case)
+        cfg = with_overrides(Config(), aero=paper_runs_aero(), case=case)
         cfg = replace(cfg, solver=replace(cfg.solver, newton_tol=tol, coupling_tol=tol))
         x0, x1 = _design(run_name, k), _design(run_name, k + 1)
         if not warmed_up:

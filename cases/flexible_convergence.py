@@ -1,4 +1,5 @@
-"""Time-step and mesh convergence of CT_ave and CP_ave for the baseline flexible wing, case 1.
+"""Time-step and mesh convergence of CT_ave and CP_ave for the baseline flexible wing, case 1,
+in the discretization of results/paper (``config.PAPER_RUNS_AERO``; docs/baseline.md).
 
 .venv/bin/python cases/flexible_convergence.py    # writes results/flexible_convergence/
 """
@@ -8,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from flapshell.config import Config, with_overrides
+from flapshell.config import PAPER_RUNS_AERO, Config, with_overrides
 from flapshell.runs import run_flexible
 from flapshell.runtime import setup
 
@@ -21,7 +22,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for (ns, nc), spc in RUNS:
-        cfg = with_overrides(Config(), wing={"n_span": ns, "n_chord": nc}, time={"steps_per_cycle": spc})
+        cfg = with_overrides(Config(), wing={"n_span": ns, "n_chord": nc}, time={"steps_per_cycle": spc},
+                             aero=PAPER_RUNS_AERO)
         try:
             s = run_flexible(cfg).summary
         except RuntimeError as exc:  # a failed solve is reported, not hidden

@@ -1,6 +1,7 @@
 """Lattice refinement of the paper wing's cycle averages at 50 steps per cycle, rigid and
-flexible (case 1, uniform 0.5 mm), both force methods and both shedding positions, with the
-observed order and the Richardson limit of each three-level sequence.
+flexible (case 1, uniform 0.5 mm), both force methods and both shedding positions (the
+pressure method with the streamwise induced drag), with the observed order and the Richardson
+limit of each three-level sequence.
 
 Writes results/lattice_refinement/refinement.json and prints the markdown tables recorded in
 docs/verification.md. Usage: .venv/bin/python cases/lattice_refinement.py [--quick]
@@ -55,7 +56,8 @@ def main() -> None:
                 for ns, nc in lattices:
                     cfg = with_overrides(Config(), wing={"n_span": ns, "n_chord": nc},
                                          time={"n_cycles": 2 if args.quick else 4},
-                                         aero={"force_method": method, "shedding": shedding})
+                                         aero={"force_method": method, "shedding": shedding,
+                                               "induced_drag": "streamwise"})
                     t0 = time.perf_counter()
                     s = run(cfg).summary
                     rows.append({"wing": wing, "shedding": shedding, "method": method, "n_span": ns, "n_chord": nc,

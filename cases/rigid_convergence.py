@@ -1,7 +1,8 @@
 """Convergence of the rigid paper case's cycle averages with time step and panel count.
 
 Writes results/rigid_convergence/convergence.json and prints a markdown table (recorded in
-docs/verification.md). Usage: .venv/bin/python cases/rigid_convergence.py [--quick]
+docs/verification.md), in the discretization of results/paper (``config.PAPER_RUNS_AERO``).
+Usage: .venv/bin/python cases/rigid_convergence.py [--quick]
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import json
 import time
 from pathlib import Path
 
-from flapshell.config import Config, with_overrides
+from flapshell.config import PAPER_RUNS_AERO, Config, with_overrides
 from flapshell.runs import run_rigid
 from flapshell.runtime import setup
 
@@ -30,7 +31,7 @@ def main() -> None:
         for ns, nc in panels:
             for spc in steps if (ns, nc) == (16, 8) else [50]:
                 cfg = with_overrides(Config(), wing={"n_span": ns, "n_chord": nc},
-                                     time={"steps_per_cycle": spc}, aero={"force_method": method})
+                                     time={"steps_per_cycle": spc}, aero={**PAPER_RUNS_AERO, "force_method": method})
                 t0 = time.perf_counter()
                 s = run_rigid(cfg).summary
                 rows.append({"method": method, "n_span": ns, "n_chord": nc, "steps_per_cycle": spc,
@@ -44,7 +45,7 @@ def main() -> None:
     for method in ("pressure", "kutta-joukowski"):
         for ns, nc, spc in joint:
             cfg = with_overrides(Config(), wing={"n_span": ns, "n_chord": nc},
-                                 time={"steps_per_cycle": spc}, aero={"force_method": method})
+                                 time={"steps_per_cycle": spc}, aero={**PAPER_RUNS_AERO, "force_method": method})
             t0 = time.perf_counter()
             s = run_rigid(cfg).summary
             rows.append({"method": method, "n_span": ns, "n_chord": nc, "steps_per_cycle": spc, "joint": True,

@@ -140,6 +140,27 @@ FORCE_METHODS = ("pressure", "kutta-joukowski")
 SHEDDING = ("quarter-panel", "step-fraction")
 #: the velocity that the pressure method's induced drag takes (``AeroConfig.induced_drag``)
 INDUCED_DRAG = ("streamwise", "free-vorticity")
+#: the vortex-lattice settings that results/paper, results/stress and the benchmark records
+#: of docs/performance.md were computed with (``aero`` overrides of :class:`AeroConfig`): the
+#: paper's streamwise induced drag (its Eq. 5) and the quarter-panel shedding
+PAPER_RUNS_AERO = {"shedding": "quarter-panel", "induced_drag": "streamwise"}
+#: configuration keys that stored records may lack (they were written before the keys
+#: existed), with the value every such run had (:func:`complete_record`)
+RECORD_FILL = {"aero": {"shedding": "quarter-panel", "shedding_fraction": 0.3, "induced_drag": "streamwise"}}
+
+
+def complete_record(record):
+    """A stored configuration record (``Config.to_dict()`` read back from JSON), with the keys
+    of :data:`RECORD_FILL` it lacks at the values its run had; other values (None, a record of
+    another form) are returned as they are. Compare stored records with this, not as read.
+    """
+    if not isinstance(record, dict):
+        return record
+    out = dict(record)
+    for section, fill in RECORD_FILL.items():
+        if isinstance(out.get(section), dict):
+            out[section] = {**fill, **out[section]}
+    return out
 
 
 @dataclass(frozen=True)
@@ -151,20 +172,23 @@ class AeroConfig:
     core_radius : m, radius of the vortex core cut-off of every segment (see
         :mod:`flapshell.aero.biot_savart`): the induced velocity of a segment is set to zero
         within this distance of its axis.
-    force_method : "pressure" (unsteady Bernoulli pressure jump + induced drag from the
-        streamwise segments, as the paper) or "kutta-joukowski" (rho Gamma V x dl on every
-        bound segment with the local velocity, plus the unsteady term).
+    force_method : "pressure" (unsteady Bernoulli pressure jump + induced drag, as the paper)
+        or "kutta-joukowski" (rho Gamma V x dl on every bound segment with the local velocity,
+        plus the unsteady term).
     shedding : where the newest wake row is shed (the trailing ring row of the lattice):
-        "quarter-panel" (a quarter of the last panel behind the trailing edge, whatever the
-        time step) or "step-fraction" (``shedding_fraction`` of the distance the free stream
+        "step-fraction" (the default: ``shedding_fraction`` of the distance the free stream
         travels in one step, U dt, behind the trailing edge along the last panel's chord line;
-        Katz & Plotkin's program sheds at 0.2-0.3 U dt). docs/verification.md, "Shedding position".
+        Katz & Plotkin's program sheds at 0.2-0.3 U dt) or "quarter-panel" (a quarter of the
+        last panel behind the trailing edge, whatever the time step: the discretization of
+        results/paper, which converges in neither the time step nor the lattice).
+        docs/verification.md, "Shedding position".
     shedding_fraction : the fraction of U dt with ``shedding = "step-fraction"``, in (0, 1].
     induced_drag : the velocity in the pressure method's induced drag (the Kutta-Joukowski
-        force of the bound circulation): "streamwise" (that of the streamwise segments of
-        wing and wake, the paper's Eq. 5 and Katz & Plotkin's steady form) or
-        "free-vorticity" (that of all the free vorticity: the wing's streamwise and
-        trailing-edge segments and the whole wake, spanwise shed vortices included).
+        force of the bound circulation): "free-vorticity" (the default: that of all the free
+        vorticity, the wing's streamwise and trailing-edge segments and the whole wake,
+        spanwise shed vortices included; the plunge's thrust is then Garrick's) or
+        "streamwise" (that of the streamwise segments of wing and wake, the paper's Eq. 5 and
+        Katz & Plotkin's steady form, 16-19 % above Garrick in plunge; results/paper).
         docs/verification.md, "The pressure method's induced drag". Not used by the
         Kutta-Joukowski method.
     """
@@ -172,9 +196,9 @@ class AeroConfig:
     n_free_wake: int = 10
     core_radius: float = 1e-6
     force_method: str = "pressure"
-    shedding: str = "quarter-panel"
+    shedding: str = "step-fraction"
     shedding_fraction: float = 0.3
-    induced_drag: str = "streamwise"
+    induced_drag: str = "free-vorticity"
 
     def __post_init__(self) -> None:
         _check_int("aero", "n_free_wake", self.n_free_wake, 0, 100000)

@@ -17,7 +17,7 @@ def _main(name):
 def test_shedding_fraction_without_step_fraction_is_exit_2_and_writes_nothing(tmp_path, capsys):
     for name in ("baseline", "stress_study"):
         out = tmp_path / name
-        assert _main(name)(["--shedding-fraction", "0.2", "--out", str(out)]) == 2
+        assert _main(name)(["--shedding", "quarter-panel", "--shedding-fraction", "0.2", "--out", str(out)]) == 2
         assert "--shedding step-fraction" in capsys.readouterr().err and not out.exists()
 
 

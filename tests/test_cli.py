@@ -55,12 +55,15 @@ def test_shedding_flags_reach_the_config_and_check_their_use(tmp_path, capsys):
     assert e.value.code == 2
     assert "--shedding-fraction must lie in (0, 1], got 1.5" in capsys.readouterr().err
     out = tmp_path / "never"
-    rc = main(["simulate", "--rigid", "--shedding-fraction", "0.2", "--out", str(out), "--quiet"])
+    rc = main(["simulate", "--rigid", "--shedding", "quarter-panel", "--shedding-fraction", "0.2", "--out", str(out),
+               "--quiet"])
     assert rc == 2
     err = capsys.readouterr().err
     assert "--shedding-fraction" in err and "--shedding step-fraction" in err
     assert not out.exists()
-    rc = main(["gradient", "--case", "1", "--shedding-fraction", "0.2", "--out", str(out), "--quiet"])
+    toml.write_text("[aero]\nshedding = \"quarter-panel\"\n")  # the configuration's shedding counts too
+    rc = main(["gradient", "--case", "1", "--config", str(toml), "--shedding-fraction", "0.2", "--out", str(out),
+               "--quiet"])
     assert rc == 2 and "--shedding step-fraction" in capsys.readouterr().err
     assert not out.exists()
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from flapshell.config import Config, with_overrides
+from flapshell.config import PAPER_RUNS_AERO, Config, with_overrides
 from flapshell.io import read_results
 from flapshell.kinematics import beta_dot
 from flapshell.runs import run_rigid
@@ -71,18 +71,22 @@ def test_results_folder_contents(coarse_run):
     assert Config.from_dict(back["summary"]["config"]) == cfg
 
 
-@pytest.mark.parametrize("method, ct, cp", [
-    ("pressure", 0.3076363216125035, 0.7973804209394914),
-    ("kutta-joukowski", 0.5274783028401848, 0.9977746828871789),
+@pytest.mark.parametrize("aero, method, ct, cp", [
+    ("paper-runs", "pressure", 0.3076363216125035, 0.7973804209394914),
+    ("paper-runs", "kutta-joukowski", 0.5274783028401848, 0.9977746828871789),
+    ("defaults", "pressure", 0.32054564025811627, 0.8402629635303259),
+    ("defaults", "kutta-joukowski", 0.5525426804204422, 1.0408302161313159),
 ])
-def test_regression_coarse_paper_wing(method, ct, cp):
+def test_regression_coarse_paper_wing(aero, method, ct, cp):
     """Regression (not verification): CT_ave and CP_ave of the coarse paper wing (8 x 4, two
-    cycles of 24 steps) as computed on 2026-12-14; a change flags a change of the model. The
-    Kutta-Joukowski loads are larger at this motion's large effective angles of attack (see
-    docs/verification.md).
+    cycles of 24 steps), in the vortex lattice of results/paper (PAPER_RUNS_AERO, as computed
+    on 2026-12-14) and at the package's defaults (step-fraction shedding, free-vorticity
+    induced drag; 2026-12-25); a change flags a change of the model. The Kutta-Joukowski loads
+    are larger at this motion's large effective angles of attack (see docs/verification.md).
     """
+    lattice = PAPER_RUNS_AERO if aero == "paper-runs" else {}
     cfg = with_overrides(Config(), wing={"n_span": 8, "n_chord": 4}, time={"steps_per_cycle": 24, "n_cycles": 2},
-                         aero={"force_method": method})
+                         aero={**lattice, "force_method": method})
     s = run_rigid(cfg).summary
     assert s["CT_ave"] == pytest.approx(ct, rel=1e-8)
     assert s["CP_ave"] == pytest.approx(cp, rel=1e-8)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flapshell.config import Config
+from flapshell.config import Config, complete_record
 from flapshell.io import DamagedFileError, json_roundtrip, read_results
 from flapshell.mesh import wing_mesh
 from flapshell.optimize.problems import uniform_mass
@@ -88,7 +88,7 @@ def stored_summary(out: Path) -> dict | None:
 def stored_baseline(cfg: Config, out: Path) -> dict | None:
     """The summary of the results folder ``out`` if it is a baseline run of ``cfg``."""
     stored = stored_summary(out)
-    return stored if stored is not None and stored.get("config") == config_record(cfg) else None
+    return stored if stored is not None and complete_record(stored.get("config")) == config_record(cfg) else None
 
 
 def baseline_folder(cfg: Config, out_dir: Path) -> Path:

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flapshell.config import Config
+from flapshell.config import Config, complete_record
 from flapshell.io import (
     DamagedFileError,
     atomic_write_bytes,
@@ -193,7 +193,7 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
     if solver_tol is not None:
         solver_tol = check_solver_tol(solver_tol)
     cfg = replace(cfg, case=case)
-    if baseline is not None and (baseline.case != case or baseline.summary.get("config")
+    if baseline is not None and (baseline.case != case or complete_record(baseline.summary.get("config"))
                                  != config_record(cfg)):
         raise ValueError("baseline belongs to another case or config than this optimization")
     out_dir = Path(out_dir)
@@ -206,6 +206,7 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
         mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "stress_window": window, "case": case,
                 "config": config_record(cfg)}
         theirs = {k: stored_problem.get(k) for k in mine}
+        theirs["config"] = complete_record(theirs["config"])
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
@@ -248,6 +249,7 @@ def _record_problem(plan: CasePlan, baseline: Baseline, say) -> None:
     stored = plan.stored_problem
     if stored is not None:
         mine = json_roundtrip(rec)
+        stored = {**stored, "config": complete_record(stored.get("config"))}
         diff = sorted(k for k in (set(mine) | set(stored)) - {"gradient_solver_tolerances"}
                       if stored.get(k) != mine.get(k))
         if diff:
@@ -292,7 +294,7 @@ def _verify(plan: CasePlan, result: MMAResult, thickness: np.ndarray, forward: F
     key = design_key(result.x)
     try:
         stored = read_json(marker, ("x_sha1", "config", "summary")) if marker.is_file() else {}
-        reused = (stored.get("x_sha1") == key and stored.get("config") == ver_config
+        reused = (stored.get("x_sha1") == key and complete_record(stored.get("config")) == ver_config
                   and stored_summary(out) is not None)
     except DamagedFileError as exc:  # a record of a run that can be made again
         logger.warning("%s %s; the verification run is made again", exc.path, exc.problem)

@@ -11,7 +11,7 @@ import pytest
 from fake_physics import FakePhysics
 
 from flapshell.cli.optimize import add_parsers
-from flapshell.config import Config
+from flapshell.config import RECORD_FILL, Config, complete_record
 from flapshell.structure.newton import NewtonConvergenceError
 
 
@@ -190,6 +190,42 @@ def test_vortex_lattice_flags_reach_every_run_of_optimize_and_reproduce(tmp_path
     rc = run(["optimize", "--case", "1", "--problem", "max-thrust", "--max-iter", "2", "--config", coarse,
               "--out", str(tmp_path / "d"), "--quiet"], fp)
     assert rc == 0 and {a for a in fp.aero} == {Config.from_toml(coarse).aero}
+
+
+def _strip_lattice_keys(folder):
+    """Remove the lattice keys added to the configuration later from every record in
+    ``folder``, as a run stored before them has them; returns the number of records changed.
+    """
+    n = 0
+    for path in folder.rglob("*.json"):
+        data = json.loads(path.read_text())
+        aero = (data.get("config") or {}).get("aero") if isinstance(data, dict) else None
+        if isinstance(aero, dict) and "shedding" in aero:
+            for key in RECORD_FILL["aero"]:
+                aero.pop(key)
+            path.write_text(json.dumps(data))
+            n += 1
+    return n
+
+
+def test_a_run_stored_without_the_lattice_keys_resumes_with_the_settings_it_had(tmp_path, coarse, capsys):
+    """Records written before aero.shedding, aero.shedding_fraction and aero.induced_drag
+    existed (results/paper) are read with the values every run then had (RECORD_FILL): the
+    run resumes with those settings and is refused with others.
+    """
+    paper = ["--shedding", "quarter-panel", "--induced-drag", "streamwise"]
+    base = ["optimize", "--case", "1", "--problem", "min-power", "--config", coarse, "--out",
+            str(tmp_path / "o"), "--quiet"]
+    assert run([*base, "--max-iter", "2", *paper], FakePhysics()) == 0
+    assert _strip_lattice_keys(tmp_path / "o") >= 2  # the problem record and the baseline's summary at least
+    assert complete_record({"aero": {"force_method": "pressure"}})["aero"] == {
+        "force_method": "pressure", **RECORD_FILL["aero"]}
+    fp = FakePhysics()
+    assert run([*base, "--max-iter", "3", "--resume"], fp) == 2  # the defaults are not those settings
+    assert "config" in capsys.readouterr().err and fp.calls == 0
+    fp = FakePhysics()
+    assert run([*base, "--max-iter", "3", "--resume", *paper], fp) == 0
+    assert fp.calls >= 1 and fp.forward_calls <= 1  # the stored baseline reused, one verification run
 
 
 def test_shedding_fraction_without_step_fraction_is_exit_2_before_any_work(tmp_path, capsys):

@@ -3,17 +3,28 @@
 import numpy as np
 import pytest
 
-from flapshell.config import Config, with_overrides
+from flapshell.config import PAPER_RUNS_AERO, Config, with_overrides
 from flapshell.coupling import simulate_coupled
 from flapshell.sensitivity import step_relations
 
 
 def coarse_config(**solver):
     """2 x 4 panels (16 triangles), one cycle of 20 steps, tight solver tolerances (the
-    finite-difference checks need the forward run converged well below the FD step effect).
+    finite-difference checks need the forward run converged well below the FD step effect), in
+    the vortex lattice of results/paper (PAPER_RUNS_AERO: quarter-panel shedding, streamwise
+    induced drag). The package's defaults and each option on its own are checked by their own
+    tests (``default_lattice_config``, the step-fraction and free-vorticity tests).
     """
     return with_overrides(Config(), wing={"n_chord": 2, "n_span": 4}, time={"n_cycles": 1, "steps_per_cycle": 20},
-                          solver={"newton_tol": 1e-12, "coupling_tol": 1e-12, **solver})
+                          solver={"newton_tol": 1e-12, "coupling_tol": 1e-12, **solver}, aero=PAPER_RUNS_AERO)
+
+
+def default_lattice_config():
+    """:func:`coarse_config` with the package's vortex-lattice defaults (step-fraction shedding,
+    free-vorticity induced drag).
+    """
+    defaults = Config().aero
+    return with_overrides(coarse_config(), aero={"shedding": defaults.shedding, "induced_drag": defaults.induced_drag})
 
 
 def coarse_thickness(seed: int = 0) -> np.ndarray:

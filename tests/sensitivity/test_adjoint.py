@@ -24,7 +24,7 @@ from flapshell.sensitivity import (
     mass_and_gradient,
 )
 
-from .conftest import coarse_config, coarse_thickness
+from .conftest import coarse_config, coarse_thickness, default_lattice_config
 
 EPS = 1e-3
 
@@ -124,6 +124,23 @@ def test_bad_input_is_refused_before_work():
         evaluate(cfg, -coarse_thickness())
     with pytest.raises(ConfigError, match="functions"):
         evaluate(cfg, coarse_thickness(), functions=("thrust",))
+
+
+def test_default_lattice_gradient_matches_central_difference(direction):
+    """At the package's vortex-lattice defaults (step-fraction shedding and free-vorticity
+    induced drag together) the C_T and C_P gradients along the seeded direction against a
+    central difference of the full run, relative 1e-5; the defaults do move both results.
+    """
+    cfg = default_lattice_config()
+    h0 = coarse_thickness()
+    res = evaluate(cfg, h0, functions=("CT", "CP"))
+    vp = evaluate(cfg, h0 + EPS * direction, functions=()).values
+    vm = evaluate(cfg, h0 - EPS * direction, functions=()).values
+    base = evaluate(coarse_config(), h0, functions=()).values
+    for k in ("CT", "CP"):
+        fd = (vp[k] - vm[k]) / (2 * EPS)
+        assert res.gradients[k] @ direction == pytest.approx(fd, rel=1e-5), k
+        assert abs(res.values[k] / base[k] - 1.0) > 1e-4, k
 
 
 def test_step_fraction_shedding_gradient_matches_central_difference(direction):

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flapshell.config import Config, with_overrides
+from flapshell.config import PAPER_RUNS_AERO, Config, with_overrides
 from flapshell.io import read_thickness
 from flapshell.optimize.evaluator import default_evaluate, tolerance_schedule, with_tolerances
 from flapshell.sensitivity import evaluate
@@ -25,7 +25,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 
 @pytest.mark.slow
 def test_gradients_at_a_thin_root_design_warm_or_cold():
-    base = with_overrides(Config(), case=2)
+    base = with_overrides(Config(), case=2, aero=PAPER_RUNS_AERO)  # the settings of results/paper
     x32 = read_thickness(DATA / "case2_max_thrust_iter032_thickness.csv", 256)
     x33 = read_thickness(DATA / "case2_max_thrust_iter033_thickness.csv", 256)
     assert x33.min() == pytest.approx(0.3e-3, rel=1e-6)

@@ -14,7 +14,7 @@ from flapshell.coupling import simulate_coupled
 from flapshell.sensitivity.stress import ks_aggregate, stress_aggregate, stress_gradient, window_steps
 from flapshell.structure.outputs import von_mises_history
 
-from .conftest import coarse_config, coarse_thickness
+from .conftest import coarse_config, coarse_thickness, default_lattice_config
 
 EPS = 1e-3
 
@@ -47,6 +47,27 @@ def test_stress_gradient_matches_central_difference(coarse_run):
                                scale=1e7)[0].value for s in (1.0, -1.0))
     fd = (kp - km) / (2 * EPS)
     assert g @ d == pytest.approx(fd, rel=1e-5)
+    assert rep.max_residual <= 1e-9
+
+
+def test_stress_gradient_at_the_default_lattice_matches_extrapolated_differences():
+    """At the package's vortex-lattice defaults the aggregate curves more along the seeded
+    direction: the central difference's error, falling as eps^2 (5.4e-4, 1.3e-4, 3.4e-5 at
+    eps = 4e-3, 2e-3, 1e-3), is removed by Richardson extrapolation of eps and eps / 2, which
+    must then agree with the adjoint to 1e-7 relative.
+    """
+    cfg = default_lattice_config()
+    h0 = coarse_thickness()
+    _, g, rep = stress_gradient(simulate_coupled(cfg, thickness=h0), rho=50.0, scale=1e7)
+    d = 1e-4 * np.random.default_rng(3).standard_normal(16)
+
+    def central(eps):
+        kp, km = (stress_aggregate(simulate_coupled(cfg, thickness=h0 + s * eps * d), rho=50.0, scale=1e7)[0].value
+                  for s in (1.0, -1.0))
+        return (kp - km) / (2 * eps)
+
+    fd1, fd2 = central(2 * EPS), central(EPS)
+    assert g @ d == pytest.approx((4 * fd2 - fd1) / 3, rel=1e-7)
     assert rep.max_residual <= 1e-9
 
 
