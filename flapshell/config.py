@@ -145,8 +145,9 @@ INDUCED_DRAG = ("streamwise", "free-vorticity")
 #: paper's streamwise induced drag (its Eq. 5) and the quarter-panel shedding
 PAPER_RUNS_AERO = {"shedding": "quarter-panel", "induced_drag": "streamwise"}
 #: configuration keys that stored records may lack (they were written before the keys
-#: existed), with the value every such run had (:func:`complete_record`)
-RECORD_FILL = {"aero": {"shedding": "quarter-panel", "shedding_fraction": 0.3, "induced_drag": "streamwise"}}
+#: existed), with the value every such run had (:func:`complete_record`): the lattice of
+#: PAPER_RUNS_AERO, which those runs are
+RECORD_FILL = {"aero": {**PAPER_RUNS_AERO, "shedding_fraction": 0.3}}
 
 
 def complete_record(record):

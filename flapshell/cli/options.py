@@ -93,14 +93,11 @@ def base_config(args: argparse.Namespace) -> Config:
 
 
 def build_config(args: argparse.Namespace) -> Config:
-    """The run config: defaults (paper Table 1), then --config FILE, then command-line flags."""
-    cfg = Config.from_toml(args.config) if args.config else Config()
+    """The run config: :func:`base_config`, then the case and time flags."""
+    cfg = base_config(args)
     overrides: dict = {}
     if getattr(args, "case", None) is not None:
         overrides["case"] = args.case
-    aero_over = aero_overrides(args, cfg)
-    if aero_over:
-        overrides["aero"] = aero_over
     time_over = {}
     if getattr(args, "cycles", None) is not None:
         time_over["n_cycles"] = args.cycles
