@@ -126,12 +126,10 @@ def test_bad_input_is_refused_before_work():
         evaluate(cfg, coarse_thickness(), functions=("thrust",))
 
 
-def test_default_lattice_gradient_matches_central_difference(direction):
-    """At the package's vortex-lattice defaults (step-fraction shedding and free-vorticity
-    induced drag together) the C_T and C_P gradients along the seeded direction against a
-    central difference of the full run, relative 1e-5; the defaults do move both results.
+def _assert_lattice_gradient_matches_central_difference(cfg, direction):
+    """C_T and C_P gradients of ``cfg`` along ``direction`` against a central difference of the
+    full run, relative 1e-5; ``cfg``'s lattice moves both values from :func:`coarse_config`'s.
     """
-    cfg = default_lattice_config()
     h0 = coarse_thickness()
     res = evaluate(cfg, h0, functions=("CT", "CP"))
     vp = evaluate(cfg, h0 + EPS * direction, functions=()).values
@@ -140,21 +138,19 @@ def test_default_lattice_gradient_matches_central_difference(direction):
     for k in ("CT", "CP"):
         fd = (vp[k] - vm[k]) / (2 * EPS)
         assert res.gradients[k] @ direction == pytest.approx(fd, rel=1e-5), k
-        assert abs(res.values[k] / base[k] - 1.0) > 1e-4, k
+        assert abs(res.values[k] / base[k] - 1.0) > 1e-4, k  # the setting does move the result
+
+
+def test_default_lattice_gradient_matches_central_difference(direction):
+    """At the package's vortex-lattice defaults (step-fraction shedding and free-vorticity
+    induced drag together).
+    """
+    _assert_lattice_gradient_matches_central_difference(default_lattice_config(), direction)
 
 
 def test_step_fraction_shedding_gradient_matches_central_difference(direction):
     """With ``aero.shedding = "step-fraction"`` (the trailing ring row 0.3 U dt behind the
-    trailing edge) the adjoint follows the same lattice: C_T and C_P gradients along the seeded
-    direction against a central difference of the full run, relative 1e-5.
+    trailing edge) the adjoint follows the same lattice.
     """
-    cfg = with_overrides(coarse_config(), aero={"shedding": "step-fraction"})
-    h0 = coarse_thickness()
-    res = evaluate(cfg, h0, functions=("CT", "CP"))
-    vp = evaluate(cfg, h0 + EPS * direction, functions=()).values
-    vm = evaluate(cfg, h0 - EPS * direction, functions=()).values
-    base = evaluate(coarse_config(), h0, functions=()).values
-    for k in ("CT", "CP"):
-        fd = (vp[k] - vm[k]) / (2 * EPS)
-        assert res.gradients[k] @ direction == pytest.approx(fd, rel=1e-5), k
-        assert abs(res.values[k] / base[k] - 1.0) > 1e-4, k  # the option does move the result
+    _assert_lattice_gradient_matches_central_difference(
+        with_overrides(coarse_config(), aero={"shedding": "step-fraction"}), direction)
