@@ -152,6 +152,23 @@ def stored_problem_record(ckpt: Path) -> dict | None:
     return rec
 
 
+def check_stored_problem(ckpt: Path, cfg: Config, p: Problem, case: int) -> dict | None:
+    """The problem record of the run stored in ``ckpt`` (None for a run not started), checked
+    against this run's problem, case and configuration: ValueError naming what differs.
+    """
+    stored = stored_problem_record(ckpt)
+    if stored is not None:
+        window = p.stress_window if p.stress_limit_Pa is not None else None
+        mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "stress_window": window, "case": case,
+                "config": config_record(replace(cfg, case=case))}
+        theirs = {k: stored.get(k) for k in mine}
+        theirs["config"] = complete_record(theirs["config"])
+        if theirs != mine:
+            diff = [k for k in mine if theirs[k] != mine[k]]
+            raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
+    return stored
+
+
 def _run_settings(settings: RunSettings | None, max_iter: int, ckpt: Path | None,
                   mma_overrides: dict | None) -> RunSettings:
     """The driver settings: ``settings``, else the run's stored ones (a resume from ``ckpt``),
@@ -200,16 +217,7 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
     ckpt = out_dir / "checkpoint"
     check_resume(ckpt, resume)
     settings = _run_settings(settings, int(max_iter), ckpt if resume else None, mma_overrides)
-    stored_problem = stored_problem_record(ckpt) if resume else None
-    if stored_problem is not None:
-        window = p.stress_window if p.stress_limit_Pa is not None else None
-        mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "stress_window": window, "case": case,
-                "config": config_record(cfg)}
-        theirs = {k: stored_problem.get(k) for k in mine}
-        theirs["config"] = complete_record(theirs["config"])
-        if theirs != mine:
-            diff = [k for k in mine if theirs[k] != mine[k]]
-            raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
+    stored_problem = check_stored_problem(ckpt, cfg, p, case) if resume else None
     last = last_intact_iteration(ckpt)[0] if resume else None  # the driver names damaged files
     n_done = int(last["iteration"]) + 1 if last is not None else 0
     stored_schedule = (stored_problem or {}).get("gradient_solver_tolerances")

@@ -33,7 +33,7 @@ from flapshell.io import atomic_write_bytes, json_bytes, read_thickness, replace
 from flapshell.mesh import clamped_nodes, wing_mesh
 from flapshell.optimize import figures
 from flapshell.optimize.baseline import run_baseline
-from flapshell.optimize.case import check_resume, checkpoint_started, optimize_case
+from flapshell.optimize.case import check_resume, check_stored_problem, checkpoint_started, optimize_case
 from flapshell.optimize.checkpoint import iteration_files
 from flapshell.optimize.driver import OptimizationFailed
 from flapshell.optimize.evaluator import default_evaluate
@@ -174,8 +174,11 @@ def run_optimizations(out: Path, cfg: Config, plan: Sequence[tuple[int, str | Pr
     that already holds an optimization is refused before any work unless ``resume``. ``say``
     gets one line per finished optimization, ``progress`` (in this process only) every stage.
     """
-    for c, _, name in plan:
-        check_resume(out / f"case{c}" / name / "checkpoint", resume)
+    for c, p, name in plan:  # every stored run's records and settings, before any work
+        ckpt = out / f"case{c}" / name / "checkpoint"
+        check_resume(ckpt, resume)
+        if resume:
+            check_stored_problem(ckpt, cfg, get_problem(p), c)
     if evaluate is None:
         evaluate = default_evaluate()
     out.mkdir(parents=True, exist_ok=True)
@@ -231,9 +234,11 @@ def optimize_job(cfg: Config, case: int, problem: str | Problem, out: Path, max_
     file of one that was being written) is resumed: ``reproduce`` has refused such a folder
     before any work unless ``resume`` was asked for, so here it is the work of an earlier
     attempt of this same job (a lost worker's). ``resumed_from_iteration`` records how many
-    iterations it found.
+    iterations it had finished (the number after the last iteration file: a finished run's
+    checkpoint keeps only its last two).
     """
-    done_before = len(iteration_files(out / "checkpoint"))
+    files = iteration_files(out / "checkpoint")
+    done_before = files[-1][0] + 1 if files else 0
     try:
         res = optimize_case(cfg, case, problem, out, max_iter=max_iter,
                             resume=resume or checkpoint_started(out / "checkpoint"),

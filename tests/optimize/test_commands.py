@@ -228,6 +228,21 @@ def test_a_run_stored_without_the_lattice_keys_resumes_with_the_settings_it_had(
     assert fp.calls >= 1 and fp.forward_calls <= 1  # the stored baseline reused, one verification run
 
 
+def test_reproduce_resume_with_other_settings_is_refused_before_the_baselines(tmp_path, capsys):
+    """A resume of reproduce whose lattice settings are not the stored runs' is exit status 2
+    before any work: no baseline runs again, none of the stored folders changes.
+    """
+    out = tmp_path / "r"
+    argv = ["reproduce", "--quick", "--max-iter", "2", "--case", "3", "--out", str(out), "--quiet"]
+    assert run([*argv, "--shedding", "quarter-panel", "--induced-drag", "streamwise"], FakePhysics()) == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    fp = FakePhysics()
+    assert run([*argv, "--resume"], fp) == 2
+    assert "config differ" in capsys.readouterr().err
+    assert fp.calls == fp.forward_calls == 0
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
 def test_shedding_fraction_without_step_fraction_is_exit_2_before_any_work(tmp_path, capsys):
     """The fraction applies to the step-fraction shedding only: for optimize and reproduce,
     as for simulate, an error naming both flags, with no evaluation and no results folder.
