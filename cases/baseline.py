@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from flapshell.cli.options import add_aero_options, base_config
-from flapshell.config import ConfigError, with_overrides
+from flapshell.config import ConfigError, complete_record, with_overrides
 from flapshell.optimize.baseline import config_record
 from flapshell.runs import run_flexible, run_rigid
 from flapshell.runtime import setup
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
         if not (folder / "summary.json").is_file():
             run_flexible(cfg, out=folder)
         s = json.loads((folder / "summary.json").read_text())
-        if s.get("config") != config_record(cfg):
+        if complete_record(s.get("config")) != config_record(cfg):
             print(f"error: {folder} holds a run of another configuration; remove it or choose another --out",
                   file=sys.stderr)
             return 2

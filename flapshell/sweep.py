@@ -32,7 +32,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from flapshell.config import Config, ConfigError, complete_record
+from flapshell.config import Config, ConfigError
 from flapshell.io import atomic_write_bytes, csv_bytes, json_bytes, json_roundtrip, read_thickness, replace_file
 from flapshell.mesh import wing_mesh
 from flapshell.optimize.baseline import stored_summary
@@ -144,7 +144,7 @@ def point_job(cfg: Config, kind: str, folder: Path, thickness=None, functions: S
     names), ``reused`` True when it was read back, or ``failed`` naming the solver failure.
     """
     stored = stored_summary(folder)
-    if stored is not None and complete_record(stored.get("config")) == json_roundtrip(cfg.to_dict()):
+    if stored is not None and stored.get("config") == json_roundtrip(cfg.to_dict()):
         return {**_row(stored), "reused": True}
     try:
         if kind == "rigid":

@@ -69,9 +69,10 @@ def config_record(cfg: Config) -> dict:
 
 
 def stored_summary(out: Path) -> dict | None:
-    """The summary of the results folder ``out``, or None where there is none or the folder
-    cannot be read back whole (the damaged file is named in a warning: the folder's run is then
-    made again).
+    """The summary of the results folder ``out``, its config completed by
+    :func:`~flapshell.config.complete_record`, or None where there is none or the folder cannot
+    be read back whole (the damaged file is named in a warning: the folder's run is then made
+    again).
     """
     if not (Path(out) / "summary.json").is_file():
         return None
@@ -79,7 +80,10 @@ def stored_summary(out: Path) -> dict | None:
         res = read_results(out)
         if "history" not in res:  # every forward run writes one
             raise DamagedFileError(Path(out) / "history.csv", "does not exist", "run it again")
-        return res["summary"]
+        summary = res["summary"]
+        if "config" in summary:
+            summary = {**summary, "config": complete_record(summary["config"])}
+        return summary
     except DamagedFileError as exc:
         logger.warning("%s %s; the run of %s is made again", exc.path, exc.problem, out)
         return None
@@ -88,7 +92,7 @@ def stored_summary(out: Path) -> dict | None:
 def stored_baseline(cfg: Config, out: Path) -> dict | None:
     """The summary of the results folder ``out`` if it is a baseline run of ``cfg``."""
     stored = stored_summary(out)
-    return stored if stored is not None and complete_record(stored.get("config")) == config_record(cfg) else None
+    return stored if stored is not None and stored.get("config") == config_record(cfg) else None
 
 
 def baseline_folder(cfg: Config, out_dir: Path) -> Path:

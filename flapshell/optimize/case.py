@@ -149,6 +149,7 @@ def stored_problem_record(ckpt: Path) -> dict | None:
     rec = read_json(ckpt / "problem.json", ("problem", "case", "config", "mass0_kg", "CT0", "CP0"), RECORD_REMEDY)
     if "stress_window" not in rec:  # a record from before the choice: the last cycle
         rec["stress_window"] = "last-cycle" if rec.get("stress_limit_Pa") is not None else None
+    rec["config"] = complete_record(rec["config"])
     return rec
 
 
@@ -162,7 +163,6 @@ def check_stored_problem(ckpt: Path, cfg: Config, p: Problem, case: int) -> dict
         mine = {"problem": p.name, "stress_limit_Pa": p.stress_limit_Pa, "stress_window": window, "case": case,
                 "config": config_record(replace(cfg, case=case))}
         theirs = {k: stored.get(k) for k in mine}
-        theirs["config"] = complete_record(theirs["config"])
         if theirs != mine:
             diff = [k for k in mine if theirs[k] != mine[k]]
             raise ValueError(f"resume: {', '.join(diff)} differ(s) from the run stored in {ckpt}")
@@ -210,7 +210,7 @@ def plan_case(cfg: Config, case: int, problem: str | Problem, out_dir: str | Pat
     if solver_tol is not None:
         solver_tol = check_solver_tol(solver_tol)
     cfg = replace(cfg, case=case)
-    if baseline is not None and (baseline.case != case or complete_record(baseline.summary.get("config"))
+    if baseline is not None and (baseline.case != case or baseline.summary.get("config")
                                  != config_record(cfg)):
         raise ValueError("baseline belongs to another case or config than this optimization")
     out_dir = Path(out_dir)
@@ -257,7 +257,6 @@ def _record_problem(plan: CasePlan, baseline: Baseline, say) -> None:
     stored = plan.stored_problem
     if stored is not None:
         mine = json_roundtrip(rec)
-        stored = {**stored, "config": complete_record(stored.get("config"))}
         diff = sorted(k for k in (set(mine) | set(stored)) - {"gradient_solver_tolerances"}
                       if stored.get(k) != mine.get(k))
         if diff:
