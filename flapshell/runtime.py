@@ -1,7 +1,7 @@
 """Process set-up of the public drivers: float64 JAX, a machine-wide compile cache, thread policy.
 
 :func:`setup` is called by every public driver (and the command line) before any JAX or
-Numba work; importing a flapshell module changes nothing. It is idempotent and does three
+Numba work; importing a flapshell module changes nothing. It is idempotent and does four
 things:
 
 * switches JAX to float64: JAX computes in float32 unless told otherwise (a float64 NumPy
@@ -15,7 +15,16 @@ things:
   on GNU OpenMP, whose idle threads otherwise spin after each kernel; a coupled run
   alternates every few hundred microseconds between these kernels and JAX / SuperLU work,
   which the spinning threads starve (docs/performance.md, "Thread wait policy"). libgomp
-  reads the variable when it is loaded, at the first parallel kernel call.
+  reads the variable when it is loaded, at the first parallel kernel call;
+* gives the BLAS libraries (the OpenBLAS copies of NumPy and SciPy) one thread unless the user
+  has set a BLAS thread count (``OPENBLAS_NUM_THREADS``, ``GOTO_NUM_THREADS``,
+  ``MKL_NUM_THREADS`` or ``OMP_NUM_THREADS``). flapshell's BLAS work is small (SuperLU's
+  supernodes, the 128 x 128 circulation solves, small dense products), and an idle OpenBLAS
+  thread spins after each call, taking a core from the Numba and XLA threads that run next:
+  one BLAS thread leaves every result the same bit for bit and made a coupled run 1.18x
+  faster as a whole process (docs/performance.md, "Thread wait policy"). The libraries already
+  loaded are limited through ``threadpoolctl``; ``OPENBLAS_NUM_THREADS=1`` in the environment
+  covers those loaded later and the processes started from this one.
 
 The cache folder is ``$FLAPSHELL_CACHE_DIR`` if set (``none`` switches the cache off), else
 ``$XDG_CACHE_HOME/flapshell``, else ``~/.cache/flapshell``. Numba keeps its own disk cache
@@ -30,6 +39,7 @@ import os
 from pathlib import Path
 
 import jax
+import threadpoolctl
 
 log = logging.getLogger(__name__)
 
@@ -50,11 +60,25 @@ def thread_policy() -> None:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
+#: the variables by which a user sets the BLAS libraries' thread count (OpenBLAS reads the
+#: first three in turn, MKL its own)
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def blas_policy() -> None:
+    """One BLAS thread unless the user has set a BLAS thread count (module docstring)."""
+    if any(name in os.environ for name in BLAS_THREAD_VARIABLES):
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
+
+
 def setup() -> None:
-    """Float64 JAX, the persistent compilation cache and the OpenMP wait policy (module
-    docstring). Idempotent; call it before the first JAX computation of a process.
+    """Float64 JAX, the persistent compilation cache, the OpenMP wait policy and one BLAS
+    thread (module docstring). Idempotent; call it before the first JAX computation of a process.
     """
     thread_policy()
+    blas_policy()
     if not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     folder = cache_dir()

@@ -11,6 +11,7 @@ with a coupled run under ``-m slow``). With ``fastmath=True`` the Numba kernels
 were not equal (velocities 5e-16 apart); ``biot_savart.FASTMATH`` leaves out ``reassoc``.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -112,3 +113,28 @@ def test_setup_leaves_a_users_jax_cache_and_thread_policy_alone(tmp_path):
                          text=True).stdout.split()
     # JAX reads its own variable itself; flapshell does not override it
     assert out == ["True", str(tmp_path / "mine"), str(tmp_path / "c"), "ACTIVE"]
+
+
+_BLAS_CHILD = """
+import numpy  # its OpenBLAS is loaded before setup(), SciPy's after it
+from flapshell.runtime import setup
+setup()
+import json
+import scipy.sparse.linalg
+import threadpoolctl
+print(json.dumps(sorted(i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas")))
+"""
+
+
+def _blas_threads(env) -> list[int]:
+    out = subprocess.run([sys.executable, "-c", _BLAS_CHILD], env=env, check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS takes one thread on one core anyway")
+def test_setup_gives_blas_one_thread_unless_the_user_set_a_count():
+    from flapshell.runtime import BLAS_THREAD_VARIABLES
+    env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
+    counts = _blas_threads(env)
+    assert len(counts) == 2 and counts == [1, 1]  # NumPy's OpenBLAS (loaded first) and SciPy's (after)
+    assert _blas_threads({**env, "OPENBLAS_NUM_THREADS": "2"}) == [2, 2]
