@@ -44,6 +44,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+from flapshell.runtime import setup
+
 log = logging.getLogger(__name__)
 
 #: the environment variables that fix a process's thread counts (read when each library loads)
@@ -144,16 +146,23 @@ def thread_environment(threads: int) -> dict[str, str]:
 
 
 def _pin(shares: list[list[int]], counter) -> None:
-    """Process-pool initializer: the next share of the cores becomes this process's affinity."""
+    """Process-pool initializer: the next share of the cores becomes this process's affinity,
+    and the process is set up for it (:func:`flapshell.runtime.setup`, which reads the
+    affinity) before its first job.
+    """
     with counter.get_lock():
         k = counter.value
         counter.value += 1
     os.sched_setaffinity(0, shares[k % len(shares)])
+    setup()
 
 
 def pin_worker(cores: Sequence[int]) -> int:
-    """Pin the calling process to ``cores`` (for a Dask worker, before its first job); its pid."""
+    """Pin the calling process to ``cores`` and set it up for them (for a Dask worker, before
+    its first job); its pid.
+    """
     os.sched_setaffinity(0, list(cores))
+    setup()
     return os.getpid()
 
 

@@ -1,7 +1,7 @@
 """Process set-up of the public drivers: float64 JAX, a machine-wide compile cache, thread policy.
 
 :func:`setup` is called by every public driver (and the command line) before any JAX or
-Numba work; importing a flapshell module changes nothing. It is idempotent and does four
+Numba work; importing a flapshell module changes nothing. It is idempotent and does five
 things:
 
 * switches JAX to float64: JAX computes in float32 unless told otherwise (a float64 NumPy
@@ -24,7 +24,14 @@ things:
   one BLAS thread leaves every result the same bit for bit and made a coupled run 1.18x
   faster as a whole process (docs/performance.md, "Thread wait policy"). The libraries already
   loaded are limited through ``threadpoolctl``; ``OPENBLAS_NUM_THREADS=1`` in the environment
-  covers those loaded later and the processes started from this one.
+  covers those loaded later and the processes started from this one;
+* runs XLA's operations on the calling thread (``--xla_cpu_multi_thread_eigen=false`` added to
+  ``XLA_FLAGS``) when the process may use only one core (its CPU affinity, as in the pinned
+  workers of :mod:`flapshell.parallel`, or a one-core machine), unless the user's ``XLA_FLAGS``
+  names the setting. On one core XLA's thread pool only adds a hand-over per operation: the
+  element tangents took 13.3 ms a call with it and 8.7 ms without, the coupled march 1.06x
+  as long (docs/performance.md, "Thread wait policy"). With two cores the pool pays its way and
+  stays. XLA reads the variable when JAX starts its CPU backend, at the first computation.
 
 The cache folder is ``$FLAPSHELL_CACHE_DIR`` if set (``none`` switches the cache off), else
 ``$XDG_CACHE_HOME/flapshell``, else ``~/.cache/flapshell``. Numba keeps its own disk cache
@@ -73,12 +80,35 @@ def blas_policy() -> None:
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
 
 
+#: the XLA setting that runs its CPU operations on a thread pool (true) or inline (false)
+XLA_POOL_FLAG = "--xla_cpu_multi_thread_eigen"
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def xla_policy() -> None:
+    """XLA's operations on the calling thread when the process has one core, unless the user's
+    ``XLA_FLAGS`` names the setting (module docstring).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if XLA_POOL_FLAG in flags or usable_cores() != 1:
+        return
+    os.environ["XLA_FLAGS"] = f"{flags} {XLA_POOL_FLAG}=false".strip()
+
+
 def setup() -> None:
-    """Float64 JAX, the persistent compilation cache, the OpenMP wait policy and one BLAS
-    thread (module docstring). Idempotent; call it before the first JAX computation of a process.
+    """Float64 JAX, the persistent compilation cache, the OpenMP wait policy, one BLAS thread
+    and, on one core, XLA without its thread pool (module docstring). Idempotent; call it
+    before the first JAX computation of a process.
     """
     thread_policy()
     blas_policy()
+    xla_policy()
     if not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     folder = cache_dir()

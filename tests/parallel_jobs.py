@@ -14,7 +14,8 @@ def square(k):
 def where(k):
     """The job's process, its affinity and its thread variables."""
     return {"k": k, "pid": os.getpid(), "cores": sorted(os.sched_getaffinity(0)),
-            "omp": os.environ.get("OMP_NUM_THREADS"), "numba": os.environ.get("NUMBA_NUM_THREADS")}
+            "omp": os.environ.get("OMP_NUM_THREADS"), "numba": os.environ.get("NUMBA_NUM_THREADS"),
+            "xla": os.environ.get("XLA_FLAGS")}
 
 
 def die_once(marker: str, k: int):

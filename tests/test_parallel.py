@@ -47,6 +47,8 @@ def test_serial_and_local_processes_agree_and_processes_are_pinned():
     for r in info.values():  # each process on its share of the cores, its libraries told so
         assert len(r["cores"]) == max(1, n // 2)
         assert r["omp"] == r["numba"] == str(max(1, n // 2))
+        # set up after pinning: XLA without its thread pool on a one-core share (runtime.xla_policy)
+        assert (r["xla"] == "--xla_cpu_multi_thread_eigen=false") == (len(r["cores"]) == 1)
 
 
 def test_a_dead_local_process_has_its_job_run_again(tmp_path):

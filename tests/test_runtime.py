@@ -138,3 +138,35 @@ def test_setup_gives_blas_one_thread_unless_the_user_set_a_count():
     counts = _blas_threads(env)
     assert len(counts) == 2 and counts == [1, 1]  # NumPy's OpenBLAS (loaded first) and SciPy's (after)
     assert _blas_threads({**env, "OPENBLAS_NUM_THREADS": "2"}) == [2, 2]
+
+
+_XLA_CHILD = """
+import os
+import sys
+if sys.argv[1] == "one":
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:1])
+from flapshell.runtime import setup
+setup()
+import jax.numpy as jnp
+assert float(jnp.ones(3).sum()) == 3.0  # XLA took the flags it was given
+import json
+print(json.dumps(os.environ.get("XLA_FLAGS")))
+"""
+
+
+def _xla_flags(cores: str, env) -> str | None:
+    out = subprocess.run([sys.executable, "-c", _XLA_CHILD, cores], env=env, check=True, capture_output=True,
+                         text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs a CPU affinity of two cores or more to compare with one")
+def test_setup_runs_xla_without_its_thread_pool_on_one_core_only():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    assert _xla_flags("one", env) == "--xla_cpu_multi_thread_eigen=false"
+    assert _xla_flags("all", env) is None
+    mine = "--xla_cpu_multi_thread_eigen=true"
+    assert _xla_flags("one", {**env, "XLA_FLAGS": mine}) == mine  # the user's choice is kept
+    other = "--xla_cpu_enable_fast_min_max=false"
+    assert _xla_flags("one", {**env, "XLA_FLAGS": other}) == f"{other} --xla_cpu_multi_thread_eigen=false"
