@@ -21,8 +21,9 @@ things:
   ``MKL_NUM_THREADS`` or ``OMP_NUM_THREADS``). flapshell's BLAS work is small (SuperLU's
   supernodes, the 128 x 128 circulation solves, small dense products), and an idle OpenBLAS
   thread spins after each call, taking a core from the Numba and XLA threads that run next:
-  one BLAS thread leaves every result the same bit for bit and made a coupled run 1.18x
-  faster as a whole process (docs/performance.md, "Thread wait policy"). The libraries already
+  with one BLAS thread every result is the same bit for bit, and as whole processes the
+  coupled march took 0.91 of the time, an evaluation with its adjoint 0.86 and the rigid run
+  0.60-0.79 (docs/performance.md, "Thread wait policy"). The libraries already
   loaded are limited through ``threadpoolctl``; ``OPENBLAS_NUM_THREADS=1`` in the environment
   covers those loaded later and the processes started from this one;
 * runs XLA's operations on the calling thread (``--xla_cpu_multi_thread_eigen=false`` added to
