@@ -23,8 +23,8 @@ from pathlib import Path
 from flapshell.cli.options import add_aero_options, base_config
 from flapshell.config import ConfigError
 from flapshell.optimize.designs import stress_study
-from flapshell.parallel import Workers, available_cores
-from flapshell.runtime import setup
+from flapshell.parallel import Workers
+from flapshell.runtime import available_cores, setup
 
 
 def main(argv=None) -> int:

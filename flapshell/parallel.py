@@ -116,13 +116,6 @@ class Workers:
         return f"the Dask scheduler at {self.scheduler}"
 
 
-def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity): the command line's default
-    number of workers.
-    """
-    return len(os.sched_getaffinity(0))
-
-
 def core_shares(n_workers: int, cores: Sequence[int] | None = None) -> list[list[int]]:
     """The cores of each of ``n_workers`` workers: the available cores (``os.sched_getaffinity``)
     dealt out in contiguous blocks, one block per worker, or worker k on core k mod n_cores when

@@ -85,8 +85,10 @@ def blas_policy() -> None:
 XLA_POOL_FLAG = "--xla_cpu_multi_thread_eigen"
 
 
-def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity where the system has one)."""
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one): what
+    :func:`xla_policy` reads, and the command line's default number of workers.
+    """
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
@@ -97,7 +99,7 @@ def xla_policy() -> None:
     ``XLA_FLAGS`` names the setting (module docstring).
     """
     flags = os.environ.get("XLA_FLAGS", "")
-    if XLA_POOL_FLAG in flags or usable_cores() != 1:
+    if XLA_POOL_FLAG in flags or available_cores() != 1:
         return
     os.environ["XLA_FLAGS"] = f"{flags} {XLA_POOL_FLAG}=false".strip()
 

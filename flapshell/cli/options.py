@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from flapshell.config import CASES, FORCE_METHODS, INDUCED_DRAG, SHEDDING, Config, ConfigError, with_overrides
-from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers, available_cores
+from flapshell.parallel import SCHEDULER_PROTOCOLS, Workers
+from flapshell.runtime import available_cores
 
 
 def checked(name: str, convert, kind: str, ok, requirement: str):
