@@ -48,7 +48,7 @@ def test_dynamic_tangent_matches_jacfwd_of_residual():
             params=params, damping_alpha=model.damping_alpha)
         return r.reshape(-1)[model.free]
 
-    jac = np.asarray(jax.jacfwd(res)(jnp.asarray(model.to_free(u1))))
+    jac = np.asarray(jax.jit(jax.jacfwd(res))(jnp.asarray(model.to_free(u1))))  # compiled, not op by op
     np.testing.assert_allclose(kt, jac, rtol=1e-9, atol=1e-9 * np.abs(jac).max())
 
 
@@ -68,6 +68,7 @@ def test_residual_differentiable_wrt_thickness():
 
     t0 = jnp.asarray(model.thickness)
     dtv = jnp.asarray(rng.normal(size=t0.shape)) * 1e-4
-    _, jv = jax.jvp(r, (t0,), (dtv,))
-    fd = (r(t0 + 1e-3 * dtv) - r(t0 - 1e-3 * dtv)) / 2e-3
+    _, jv = jax.jit(lambda t, dt_: jax.jvp(r, (t,), (dt_,)))(t0, dtv)
+    r_c = jax.jit(r)  # compiled once, not op by op
+    fd = (r_c(t0 + 1e-3 * dtv) - r_c(t0 - 1e-3 * dtv)) / 2e-3
     np.testing.assert_allclose(jv, fd, rtol=1e-5, atol=1e-7 * float(jnp.abs(jv).max()))
