@@ -11,6 +11,10 @@ SPLIT_ACROSS_WORKERS = True  # long tests without module fixtures (tests/conftes
 
 X = jnp.array([[0.0, 0.0, 0.0], [1.0, 0.2, 0.1], [0.3, 0.9, -0.2]])
 
+# the element force compiled once for the module's tests, not run op by op
+element_force = jax.jit(cr.element_force)
+element_force_pre = jax.jit(cr.element_force_pre)
+
 
 def test_rotation_matrix_matches_matrix_exponential():
     """Rodrigues formula equals expm(hat(psi)), including the small-angle series branch."""
@@ -31,7 +35,7 @@ def test_finite_rigid_motion_gives_zero_force():
     psi = jnp.array([0.5, -1.8, 1.3])
     q = cr.rotation_matrix(psi)
     d = jnp.concatenate([X @ q.T - X + 0.3, jnp.tile(psi, (3, 1))], axis=1)
-    f = jax.jit(cr.element_force)(X, d, 0.01, 1e9, 0.3)
+    f = element_force(X, d, 0.01, 1e9, 0.3)
     assert float(jnp.max(jnp.abs(f))) < 1e-6  # vs forces ~1e5 for a 1e-3 deformation
 
 
@@ -48,9 +52,8 @@ def test_force_is_objective_under_superposed_rotation():
     from scipy.spatial.transform import Rotation
     psi_new = Rotation.from_matrix(np.asarray(new_rot)).as_rotvec()
     d2 = jnp.concatenate([x @ q.T - X, jnp.asarray(psi_new)], axis=1)
-    force = jax.jit(cr.element_force)
-    f1 = force(X, d, 0.01, 1e9, 0.3).reshape(3, 2, 3)
-    f2 = force(X, d2, 0.01, 1e9, 0.3).reshape(3, 2, 3)
+    f1 = element_force(X, d, 0.01, 1e9, 0.3).reshape(3, 2, 3)
+    f2 = element_force(X, d2, 0.01, 1e9, 0.3).reshape(3, 2, 3)
     # translational forces rotate with Q
     np.testing.assert_allclose(f2[:, 0], f1[:, 0] @ q.T, rtol=1e-8, atol=1e-8 * float(jnp.abs(f1).max()))
 
@@ -64,15 +67,14 @@ def test_ad_tangent_matches_central_differences_element():
 
     km1, kb1 = el.membrane_stiffness_unit(xl, 1e9, 0.3), el.bending_stiffness_unit(xl, 1e9, 0.3)
     kt = np.asarray(jax.jit(cr.element_tangent_pre)(X, jnp.asarray(d), 0.01, km1, kb1))
-    force = jax.jit(cr.element_force_pre)  # compiled once, not run op by op 36 times
     kfd = np.zeros((18, 18))
     h = 1e-6
     for j in range(18):
         dp, dm = d.copy().ravel(), d.copy().ravel()
         dp[j] += h
         dm[j] -= h
-        kfd[:, j] = (np.asarray(force(X, jnp.asarray(dp.reshape(3, 6)), 0.01, km1, kb1))
-                     - np.asarray(force(X, jnp.asarray(dm.reshape(3, 6)), 0.01, km1, kb1))) / (2 * h)
+        kfd[:, j] = (np.asarray(element_force_pre(X, jnp.asarray(dp.reshape(3, 6)), 0.01, km1, kb1))
+                     - np.asarray(element_force_pre(X, jnp.asarray(dm.reshape(3, 6)), 0.01, km1, kb1))) / (2 * h)
     assert np.linalg.norm(kt - kfd) / np.linalg.norm(kt) < 1e-6
     np.testing.assert_allclose(kt, kt.T, atol=1e-9 * np.abs(kt).max())
 
@@ -82,8 +84,7 @@ def test_force_derivative_wrt_thickness():
     d = jnp.asarray(np.random.default_rng(3).normal(size=(3, 6)) * 0.05)
     g = jax.jit(jax.jacfwd(cr.element_force, argnums=2))(X, d, 0.01, 1e9, 0.3)
     h = 1e-7
-    force = jax.jit(cr.element_force)
-    fd = (force(X, d, 0.01 + h, 1e9, 0.3) - force(X, d, 0.01 - h, 1e9, 0.3)) / (2 * h)
+    fd = (element_force(X, d, 0.01 + h, 1e9, 0.3) - element_force(X, d, 0.01 - h, 1e9, 0.3)) / (2 * h)
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8 * float(jnp.abs(g).max()))
 
 
@@ -123,7 +124,7 @@ def test_tangent_parts_local_jacobian_and_independent_stresses():
     np.testing.assert_allclose(q, jax.jit(q_of)(d.reshape(18)), atol=1e-15)
     jac_ref = np.asarray(jax.jit(jax.jacfwd(q_of))(d.reshape(18)))
     np.testing.assert_allclose(jac, jac_ref, atol=1e-12 * np.abs(jac_ref).max())
-    np.testing.assert_allclose(f, jax.jit(cr.element_force_pre)(X, d, t, km1, kb1), rtol=1e-12,
+    np.testing.assert_allclose(f, element_force_pre(X, d, t, km1, kb1), rtol=1e-12,
                                atol=1e-12 * float(jnp.abs(f).max()))
     q_s = np.asarray(q) * (1.0 + 0.5 * rng.normal(size=18)) + 1e-3 * rng.normal(size=18)
     f_s, k_s, _, _ = parts(X, d, t, km1, kb1, jnp.asarray(q_s))
