@@ -4,6 +4,7 @@ The layers, bottom to top (docs/structure.md, "Layers"; ../DESIGN.md section 1):
 
     config, mesh, kinematics, runtime, traced, io, parallel  ->  aero, structure  ->  coupling
     ->  sensitivity  ->  plots, animation, runs  ->  optimize, sweep, openmdao  ->  verification  ->  cli
+    ->  __main__ (``python -m flapshell``)
 
 A module may import modules of its own layer or of a lower one, ``aero`` and ``structure``
 not each other, and no module imports another module's underscore names. Function-level
@@ -31,6 +32,7 @@ LAYERS = {
     "optimize": 5, "sweep": 5, "openmdao": 5,
     "verification": 6,
     "cli": 7,
+    "__main__": 8,
 }
 #: pairs of the same layer that must not import each other
 INDEPENDENT = {("aero", "structure"), ("structure", "aero"), ("plots", "runs"), ("animation", "runs"),

@@ -4,6 +4,8 @@ README's synopsis is the parser's.
 
 import argparse
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import meshio
@@ -11,6 +13,16 @@ import pytest
 
 from flapshell.cli import main, make_parser
 from flapshell.verification import aero, suite
+
+
+def test_python_m_flapshell_is_the_command():
+    """``python -m flapshell`` runs the same parser and exit statuses as the console script."""
+    ok = subprocess.run([sys.executable, "-m", "flapshell", "simulate", "--help"], capture_output=True, text=True,
+                        timeout=300)
+    assert ok.returncode == 0 and ok.stdout.startswith("usage: flapshell simulate")
+    bad = subprocess.run([sys.executable, "-m", "flapshell", "simulate", "--case", "7"], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and "--case" in bad.stderr
 
 
 def test_simulate_rigid_cli(tmp_path, capsys):

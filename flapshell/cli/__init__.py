@@ -53,6 +53,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 4
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
