@@ -4,9 +4,10 @@ Per case the paper's thrust problem without a stress constraint and with the 80 
 max-efficiency problem, and for case 2 the thrust problem at 40, 80, 160 and 320 MPa (the
 trade-off figure); tables.md, tradeoff.png, summary.json. At paper size this is 19
 optimizations (hours on one worker per core: run it where there is time, --resume continues
-it); --quick is the coarse pipeline check (minutes).
+it); --tradeoff-only runs the trade-off curve's 5 of them; --quick is the coarse pipeline
+check (minutes).
 
-    .venv/bin/python cases/stress_study.py [--quick] [--out results/stress] [--workers N] [--resume]
+    .venv/bin/python cases/stress_study.py [--quick] [--tradeoff-only] [--out results/stress] [--workers N] [--resume]
                                            [--config FILE] [--force-method M] [--induced-drag D]
                                            [--shedding S] [--shedding-fraction F]
 
@@ -31,6 +32,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="coarse mesh, few steps and iterations")
     ap.add_argument("--max-iter", type=int, help="MMA iterations per run (default as reproduce)")
+    ap.add_argument("--tradeoff-only", action="store_true",
+                    help="only the trade-off case's thrust runs (unconstrained and at each limit)")
     ap.add_argument("--out", default="results/stress", help="output folder")
     ap.add_argument("--workers", type=int, default=available_cores(), help="pinned local processes")
     ap.add_argument("--resume", action="store_true", help="continue the runs in --out")
@@ -41,7 +44,8 @@ def main(argv=None) -> int:
         cfg = base_config(args)
         setup()
         s = stress_study(args.out, quick=args.quick, max_iter=args.max_iter, resume=args.resume, cfg=cfg,
-                         workers=Workers(args.workers), progress=print)
+                         workers=Workers(args.workers), progress=print,
+                         tradeoff_only=args.tradeoff_only)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -49,15 +49,21 @@ def run_name(problem: Problem) -> str:
     return f"{problem.name}-stress{problem.stress_limit_Pa / 1e6:g}MPa"
 
 
-def study_runs(cases: Sequence[int], limits_mpa: Sequence[float], tradeoff_case: int) -> list[tuple[int, Problem]]:
+def study_runs(cases: Sequence[int], limits_mpa: Sequence[float], tradeoff_case: int,
+               tradeoff_only: bool = False) -> list[tuple[int, Problem]]:
     """The (case, problem) pairs of the study, each once: per case the thrust problem without
     and with :data:`~flapshell.optimize.problems.STRESS_LIMIT_PA` and the max-efficiency
     problem; for ``tradeoff_case`` (when among ``cases``) the thrust problem at ``limits_mpa``.
+    ``tradeoff_only``: the trade-off curve's runs alone (the thrust problem of ``tradeoff_case``
+    without a stress constraint and at ``limits_mpa``).
     """
     runs: dict[tuple[int, str], Problem] = {}
     for c in cases:
-        wanted = [get_problem("max-thrust"), with_stress_limit("max-thrust", STRESS_LIMIT_PA),
-                  get_problem("max-efficiency")]
+        if tradeoff_only and c != tradeoff_case:
+            continue
+        wanted = [get_problem("max-thrust")]
+        if not tradeoff_only:
+            wanted += [with_stress_limit("max-thrust", STRESS_LIMIT_PA), get_problem("max-efficiency")]
         if c == tradeoff_case:
             wanted += [with_stress_limit("max-thrust", v * 1e6) for v in limits_mpa]
         for p in wanted:
@@ -69,11 +75,13 @@ def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None 
                  cfg: Config | None = None, cases: Sequence[int] = CASES,
                  limits_mpa: Sequence[float] = TRADEOFF_LIMITS_MPA, tradeoff_case: int = TRADEOFF_CASE,
                  evaluate=None, forward=None, resume: bool = False, workers: Workers = Workers(),
-                 progress: Callable[[str], None] | None = None) -> dict:
+                 progress: Callable[[str], None] | None = None, tradeoff_only: bool = False) -> dict:
     """Run the study of the module docstring into ``out_dir``; the content of ``summary.json``.
 
     ``quick``: the coarse configuration and iterations of ``reproduce --quick``. ``max_iter``:
-    MMA iterations per run (default that of ``reproduce``). The other parameters as
+    MMA iterations per run (default that of ``reproduce``). ``tradeoff_only``: only the runs of
+    the trade-off curve (:func:`study_runs`; 5 optimizations at the default limits, against 19 of
+    the whole study); ``tradeoff_case`` must then be among ``cases``. The other parameters as
     :func:`~flapshell.optimize.reproduce.reproduce`'s. Bad input raises ValueError before any
     work; a run whose solver fails is recorded and the others go on.
     """
@@ -82,8 +90,12 @@ def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None 
     limits = [float(v) for v in limits_mpa]
     if any(not (math.isfinite(v) and 0.1 <= v <= 1e4) for v in limits):
         raise ValueError(f"limits_mpa = {list(limits_mpa)!r} must be stresses in [0.1, 1e4] MPa")
+    if tradeoff_only:
+        if tradeoff_case not in cases:
+            raise ValueError(f"tradeoff_only needs tradeoff_case = {tradeoff_case!r} among cases = {list(cases)}")
+        cases = (tradeoff_case,)
     out = Path(out_dir)
-    plan = study_runs(cases, limits, tradeoff_case)
+    plan = study_runs(cases, limits, tradeoff_case, tradeoff_only)
     runs = run_optimizations(out, run_cfg, [(c, p, run_name(p)) for c, p in plan], n_iter, resume, evaluate,
                              forward, workers, progress or (lambda line: None), progress)
     rows = [_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan]
@@ -91,7 +103,7 @@ def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None 
         _plot_tradeoff([r for r in rows if r["case"] == tradeoff_case and r["problem"] == "max-thrust"],
                        out / "tradeoff.png", tradeoff_case)
     meta = {"quick": quick, "max_iter": n_iter, "cases": list(cases), "limits_MPa": limits,
-            "tradeoff_case": tradeoff_case, "workers": workers.describe(),
+            "tradeoff_case": tradeoff_case, "tradeoff_only": tradeoff_only, "workers": workers.describe(),
             "mesh": f"{run_cfg.wing.n_span} x {run_cfg.wing.n_chord} panels",
             "time": f"{run_cfg.time.steps_per_cycle} steps per cycle, {run_cfg.time.n_cycles} cycles",
             "wall_time_s": time.perf_counter() - t0, "date": datetime.date.today().isoformat()}
@@ -135,7 +147,8 @@ def _tables(rows: list[dict], meta: dict) -> str:
             "iterations", "verified"]
     lines = ["# Designs that can be built: stress limits and maximum efficiency", "",
              f"flapshell {'QUICK run' if meta['quick'] else 'paper-size run'} ({meta['mesh']}, {meta['time']}, "
-             f"at most {meta['max_iter']} MMA iterations, {meta['date']}). Changes against each case's "
+             f"at most {meta['max_iter']} MMA iterations, {meta['date']}"
+             f"{'; the trade-off runs only' if meta['tradeoff_only'] else ''}). Changes against each case's "
              "uniform 0.5 mm wing; peaks from the independent verification run of the optimum.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:

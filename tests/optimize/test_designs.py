@@ -23,6 +23,31 @@ def test_the_study_plans_each_run_once():
                      (2, "max-thrust"), (2, "max-thrust-stress80MPa"), (2, "max-efficiency"),
                      (2, "max-thrust-stress40MPa")]
     assert run_name(with_stress_limit("max-efficiency", 55e6)) == "max-efficiency-stress55MPa"
+    only = [(c, run_name(p)) for c, p in study_runs((1, 2), (40.0, 80.0), 2, tradeoff_only=True)]
+    assert only == [(2, "max-thrust"), (2, "max-thrust-stress40MPa"), (2, "max-thrust-stress80MPa")]
+
+
+def test_tradeoff_only_runs_the_curve_alone(tmp_path):
+    """--tradeoff-only: the trade-off case's thrust runs, unconstrained and at each limit, and
+    their table and figure; no max-efficiency run and no other case.
+    """
+    cfg = quick_config()
+    s_free = stress(cfg, max_thrust_optimum(cfg, 0.3, 2.0))[0] / 1e6
+    fp = FakePhysics()
+    s = stress_study(tmp_path, quick=True, max_iter=40, cases=(1, 2), limits_mpa=(0.5 * (22.0 + s_free),),
+                     evaluate=fp.evaluate, forward=fp.forward, tradeoff_only=True)
+    rows = {r["run"]: r for r in s["rows"]}
+    assert set(rows) == {"max-thrust", f"max-thrust-stress{0.5 * (22.0 + s_free):g}MPa"}
+    assert all(r["case"] == 2 and r["verified"] for r in rows.values())
+    assert s["cases"] == [2] and s["tradeoff_only"] and not (tmp_path / "case1").exists()
+    assert (tmp_path / "tradeoff.png").stat().st_size > 1000
+    assert "the trade-off runs only" in (tmp_path / "tables.md").read_text()
+
+
+def test_tradeoff_only_needs_its_case_and_writes_nothing_without_it(tmp_path):
+    with pytest.raises(ValueError, match="tradeoff_only needs tradeoff_case = 2"):
+        stress_study(tmp_path / "t", cases=(1, 3), tradeoff_only=True)
+    assert not (tmp_path / "t").exists()
 
 
 def test_stress_study_tables_and_tradeoff(tmp_path):
