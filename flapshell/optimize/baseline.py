@@ -96,12 +96,18 @@ def stored_baseline(cfg: Config, out: Path) -> dict | None:
 
 
 def baseline_folder(cfg: Config, out_dir: Path) -> Path:
-    """``out_dir/../baseline`` when it holds this config's baseline (the layout of
-    :func:`flapshell.optimize.reproduce.reproduce`, one baseline per case), else
-    ``out_dir/baseline``.
+    """The baseline folder of the optimization in ``out_dir``: its own ``out_dir/baseline``
+    when that holds this config's baseline (a run of ``flapshell optimize``, whose CT0 and CP0
+    its checkpoint was scaled with, also where a study later puts a shared baseline beside it:
+    a baseline run in another process can differ in the last bits), else ``out_dir/../baseline``
+    when that holds it (the layout of :func:`flapshell.optimize.reproduce.reproduce`, one
+    baseline per case), else ``out_dir/baseline``.
     """
+    own = out_dir / "baseline"
+    if stored_baseline(cfg, own) is not None:
+        return own
     shared = out_dir.parent / "baseline"
-    return shared if stored_baseline(cfg, shared) is not None else out_dir / "baseline"
+    return shared if stored_baseline(cfg, shared) is not None else own
 
 
 def run_baseline(cfg: Config, out: str | Path, forward: Forward | None = None,

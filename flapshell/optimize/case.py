@@ -440,14 +440,14 @@ def optimize_case(cfg: Config, case: int, problem: str | Problem, out_dir: str |
     evaluate = default_evaluate() if evaluate is None else evaluate
     say = _reporter(progress)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").unlink(missing_ok=True)  # products of an older run are stale
 
     # Baseline: mass0, CT0, CP0.
     t0 = time.perf_counter()
     if baseline is None:
         baseline = run_baseline(cfg, baseline_folder(cfg, out_dir), forward=forward, progress=progress)
     t_baseline = time.perf_counter() - t0
-    _record_problem(plan, baseline, say)
+    _record_problem(plan, baseline, say)  # a resume refused here has changed nothing of the run
+    (out_dir / "summary.json").unlink(missing_ok=True)  # products of an older run are stale
     xmin, xmax = plan.bounds
     say(f"case {cfg.case}, {p.label} ({p.source}): mass0 = {baseline.mass_kg * 1e3:.5g} g, "
         f"CT0 = {baseline.CT:.6g}, CP0 = {baseline.CP:.6g}; bounds [{xmin}, {xmax}] mm, "

@@ -8,7 +8,9 @@ found by bisection on the Lagrange conditions. No test here needs the real adjoi
 
 import json
 import logging
+import shutil
 
+import fake_physics
 import numpy as np
 import pytest
 from fake_physics import FakePhysics, Interrupted, ct_cp, max_thrust_optimum, min_power_optimum, stress
@@ -384,6 +386,31 @@ def test_a_baseline_beside_the_run_folder_is_reused(tmp_path):
     optimize_case(other, 1, "min-power", tmp_path / "case1" / "min-power", max_iter=2,
                   evaluate=fp.evaluate, forward=fp.forward)
     assert (tmp_path / "case1" / "min-power" / "baseline" / "summary.json").is_file()
+
+
+def test_a_run_keeps_its_own_baseline_beside_a_shared_one(tmp_path, monkeypatch):
+    """A run of ``flapshell optimize`` (its baseline inside its folder) resumes with that
+    baseline after a study has put a shared one of the same config beside it whose values
+    differ in the last bits (a baseline run in another process): not refused, and its CT0
+    stays its own; a resume refused for its baseline leaves the run's products as they were.
+    """
+    fp = FakePhysics()
+    run = tmp_path / "case1" / "max-thrust"
+    optimize_case(CFG, 1, "max-thrust", run, max_iter=2, evaluate=fp.evaluate, forward=fp.forward)
+    own = json.loads((run / "checkpoint" / "problem.json").read_text())
+    exact = fake_physics.ct_cp
+    monkeypatch.setattr(fake_physics, "ct_cp", lambda cfg, x: (exact(cfg, x)[0] * (1 + 1e-15), *exact(cfg, x)[1:]))
+    shared = run_baseline(with_overrides(CFG, case=1), tmp_path / "case1" / "baseline", forward=fp.forward)
+    monkeypatch.setattr(fake_physics, "ct_cp", exact)
+    assert shared.CT != own["CT0"]
+    res = optimize_case(CFG, 1, "max-thrust", run, max_iter=3, resume=True, evaluate=fp.evaluate, forward=fp.forward)
+    assert res.summary["baseline"]["CT_ave"] == own["CT0"] and res.summary["iterations"] == 3
+    # without a baseline of its own it takes the shared one: refused, and its products kept
+    shutil.rmtree(run / "baseline")
+    before = (run / "summary.json").read_bytes()
+    with pytest.raises(ValueError, match="CT0 of the baseline differ"):
+        optimize_case(CFG, 1, "max-thrust", run, max_iter=4, resume=True, evaluate=fp.evaluate, forward=fp.forward)
+    assert (run / "summary.json").read_bytes() == before
 
 
 def test_resume_of_another_problem_is_refused_before_any_work(tmp_path):
