@@ -175,7 +175,8 @@ def _plot_tradeoff(rows: list[dict], path: Path, case: int) -> None:
                 label="thrust optimum under the limit")
         for r in limited:
             if not r["converged"]:
-                ax.annotate("not converged", (r["limit_MPa"], 100 * r["CT_gain"]), fontsize=7)
+                ax.annotate("not converged", (r["limit_MPa"], 100 * r["CT_gain"]), xytext=(6, -9),
+                            textcoords="offset points", fontsize=7)
     if free is not None:
         ax.axhline(100 * free["CT_gain"], color="0.4", ls="--",
                    label=f"no stress constraint (last-cycle peak {free['peak_last_cycle_MPa']:.0f} MPa)")
