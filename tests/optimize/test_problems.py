@@ -399,7 +399,12 @@ def test_a_run_keeps_its_own_baseline_beside_a_shared_one(tmp_path, monkeypatch)
     optimize_case(CFG, 1, "max-thrust", run, max_iter=2, evaluate=fp.evaluate, forward=fp.forward)
     own = json.loads((run / "checkpoint" / "problem.json").read_text())
     exact = fake_physics.ct_cp
-    monkeypatch.setattr(fake_physics, "ct_cp", lambda cfg, x: (exact(cfg, x)[0] * (1 + 1e-15), *exact(cfg, x)[1:]))
+
+    def shifted(cfg, x):  # the same physics, its thrust one part in 1e15 off
+        ct, *rest = exact(cfg, x)
+        return (ct * (1 + 1e-15), *rest)
+
+    monkeypatch.setattr(fake_physics, "ct_cp", shifted)
     shared = run_baseline(with_overrides(CFG, case=1), tmp_path / "case1" / "baseline", forward=fp.forward)
     monkeypatch.setattr(fake_physics, "ct_cp", exact)
     assert shared.CT != own["CT0"]
