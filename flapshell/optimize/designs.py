@@ -15,6 +15,9 @@ Folder layout (``out_dir``)::
     case{N}/max-thrust-stress{L}MPa/      Eq. (28) with KS(von Mises, last cycle) <= L
     case{N}/max-efficiency/               max eta s.t. mass <= mass0, CT >= CT0
     tradeoff.png                          thrust gain against the limit (the trade-off case)
+    thickness_maps.png                    per case: the thrust optimum without and with 80 MPa,
+                                          the max-efficiency design
+    tradeoff_maps.png                     the trade-off case's thrust optima, by limit
     tables.md, summary.json
 """
 
@@ -29,7 +32,9 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from flapshell.config import CASES, Config
-from flapshell.io import atomic_write_bytes, json_bytes, replace_file
+from flapshell.io import atomic_write_bytes, json_bytes, read_thickness, replace_file
+from flapshell.mesh import clamped_nodes, wing_mesh
+from flapshell.optimize import figures
 from flapshell.optimize.paper_report import run_digest
 from flapshell.optimize.problems import STRESS_LIMIT_PA, Problem, get_problem, with_stress_limit
 from flapshell.optimize.reproduce import run_optimizations, run_settings
@@ -98,10 +103,11 @@ def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None 
     plan = study_runs(cases, limits, tradeoff_case, tradeoff_only)
     runs = run_optimizations(out, run_cfg, [(c, p, run_name(p)) for c, p in plan], n_iter, resume, evaluate,
                              forward, workers, progress or (lambda line: None), progress)
-    rows = [_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan]
+    rows = _gain_kept([_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan])
     if tradeoff_case in cases:
         _plot_tradeoff([r for r in rows if r["case"] == tradeoff_case and r["problem"] == "max-thrust"],
                        out / "tradeoff.png", tradeoff_case)
+    _plot_designs(out, run_cfg, plan, runs, tradeoff_case)
     meta = {"quick": quick, "max_iter": n_iter, "cases": list(cases), "limits_MPa": limits,
             "tradeoff_case": tradeoff_case, "tradeoff_only": tradeoff_only, "workers": workers.describe(),
             "mesh": f"{run_cfg.wing.n_span} x {run_cfg.wing.n_chord} panels",
@@ -132,6 +138,21 @@ def _row(case: int, p: Problem, s: dict) -> dict:
             "verified": s["verification"]["agrees"]}
 
 
+def _gain_kept(rows: list[dict]) -> list[dict]:
+    """Each stress-limited thrust row with ``CT_gain_kept``: its C_T gain as a fraction of its
+    case's unconstrained thrust optimum's (None without that row, or for other rows).
+    """
+    free = {r["case"]: r["CT_gain"] for r in rows
+            if r["problem"] == "max-thrust" and r["limit_MPa"] is None and "failed" not in r}
+    for r in rows:
+        kept = None
+        if r["problem"] == "max-thrust" and r["limit_MPa"] is not None and "failed" not in r \
+                and free.get(r["case"], 0.0) > 0.0:
+            kept = r["CT_gain"] / free[r["case"]]
+        r["CT_gain_kept"] = kept
+    return rows
+
+
 def _fmt(v, pct: bool = False) -> str:
     if v is None:
         return "-"
@@ -142,21 +163,24 @@ def _fmt(v, pct: bool = False) -> str:
 
 def _tables(rows: list[dict], meta: dict) -> str:
     """tables.md: one row per run, each beside its case's unconstrained thrust optimum."""
-    head = ["case", "problem", "stress limit (MPa)", "C_T", "C_P", "eta", "mass",
+    head = ["case", "problem", "stress limit (MPa)", "C_T", "of the unconstrained C_T gain", "C_P", "eta", "mass",
             "KS (MPa)", "peak, last cycle (MPa)", "peak, run (MPa)", "meets limit", "converged (KKT)",
             "iterations", "verified"]
     lines = ["# Designs that can be built: stress limits and maximum efficiency", "",
              f"flapshell {'QUICK run' if meta['quick'] else 'paper-size run'} ({meta['mesh']}, {meta['time']}, "
              f"at most {meta['max_iter']} MMA iterations, {meta['date']}"
              f"{'; the trade-off runs only' if meta['tradeoff_only'] else ''}). Changes against each case's "
-             "uniform 0.5 mm wing; peaks from the independent verification run of the optimum.", "",
+             "uniform 0.5 mm wing; peaks from the independent verification run of the optimum; a stress-limited "
+             "thrust optimum's C_T gain also as a share of its case's unconstrained one. Thickness maps: "
+             "thickness_maps.png, tradeoff_maps.png.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         if "failed" in r:
             lines.append(f"| {r['case']} | {r['problem']} | {_fmt(r['limit_MPa'])} | failed: {r['failed']} |")
             continue
         lines.append("| " + " | ".join([
-            str(r["case"]), r["problem"], _fmt(r["limit_MPa"]), _fmt(r["CT_gain"], True), _fmt(r["CP_change"], True),
+            str(r["case"]), r["problem"], _fmt(r["limit_MPa"]), _fmt(r["CT_gain"], True),
+            "-" if r["CT_gain_kept"] is None else f"{100 * r['CT_gain_kept']:.0f} %", _fmt(r["CP_change"], True),
             _fmt(r["eta_change"], True), _fmt(r["mass_change"], True), _fmt(r["stress_ks_MPa"]),
             _fmt(r["peak_last_cycle_MPa"]), _fmt(r["peak_run_MPa"]), _fmt(r["meets_limit"]),
             f"{_fmt(r['converged'])} ({r['kkt']:.1e})", str(r["iterations"]), _fmt(r["verified"])]) + " |")
@@ -192,3 +216,47 @@ def _plot_tradeoff(rows: list[dict], path: Path, case: int) -> None:
     tmp = path.with_name(f".{path.name}")
     save_figure(fig, tmp)
     replace_file(tmp, path)
+
+
+def _plot_designs(out: Path, cfg: Config, plan: list[tuple[int, Problem]], runs: dict, tradeoff_case: int) -> None:
+    """``thickness_maps.png`` (one row per case: the thrust optimum without and with
+    :data:`~flapshell.optimize.problems.STRESS_LIMIT_PA`, the max-efficiency design) and
+    ``tradeoff_maps.png`` (the trade-off case's thrust optima, unconstrained first, then by
+    rising limit, three to a row), on one colour scale from the lowest bound to 2 mm; a failed
+    run leaves its panel empty.
+    """
+    mesh = wing_mesh(cfg.wing)
+    planned = {(c, run_name(p)): p for c, p in plan}
+
+    def panel(case: int, p: Problem) -> tuple[str, object]:
+        name = run_name(p)
+        label = p.name if p.stress_limit_Pa is None else f"{p.name} <= {p.stress_limit_Pa / 1e6:.3g} MPa"
+        s = runs.get(f"case{case}/{name}", {})
+        t = None if not s or "failed" in s else read_thickness(out / f"case{case}" / name / "thickness.csv",
+                                                               mesh.n_elements)
+        return f"case {case}, {label}", t
+
+    columns = [run_name(p) for p in (get_problem("max-thrust"), with_stress_limit("max-thrust", STRESS_LIMIT_PA),
+                                     get_problem("max-efficiency"))]
+    grids = {}
+    cases = list(dict.fromkeys(c for c, _ in plan))
+    rows = [(c, [panel(c, planned[(c, n)]) for n in columns if (c, n) in planned]) for c in cases]
+    rows = [(c, r) for c, r in rows if r]
+    if rows:
+        grids["thickness_maps.png"] = ([r for _, r in rows], [clamped_nodes(mesh, c) for c, _ in rows],
+                                       "Optimal thickness (mm): thrust without and with the stress limit, "
+                                       "max efficiency")
+    curve = sorted((p for c, p in plan if c == tradeoff_case and p.name == "max-thrust"),
+                   key=lambda p: -1.0 if p.stress_limit_Pa is None else p.stress_limit_Pa)
+    if len(curve) > 1:
+        panels = [panel(tradeoff_case, p) for p in curve]
+        grid = [panels[k:k + 3] for k in range(0, len(panels), 3)]
+        grids["tradeoff_maps.png"] = (grid, [clamped_nodes(mesh, tradeoff_case)] * len(grid),
+                                      f"Case {tradeoff_case}: thrust optima under the stress limit (mm)")
+    lo = min(p.bounds_mm(c)[0] for c, p in plan)
+    for name, (grid, clamped, title) in grids.items():
+        if all(t is None for r in grid for _, t in r):
+            continue
+        tmp = out / f".{name}"
+        figures.plot_thickness_grid(mesh, grid, tmp, bounds_mm=(lo, 2.0), clamped=clamped, title=title)
+        replace_file(tmp, out / name)

@@ -2,6 +2,7 @@
 
 * :func:`plot_convergence`: objective and constraints against the MMA iteration (Fig. 8);
 * :func:`plot_thickness_maps`: element-wise thickness (mm) on the planform (Figs. 9, 12, 13, 15);
+  :func:`plot_thickness_grid`: such maps in rows and columns on one scale;
   :func:`animate_thickness_history`: the same map over the MMA iterations, an MP4 (or GIF);
 * :func:`plot_phase`: ``C_T`` and ``C_P`` against the flapping angle over the last cycle,
   baseline against thrust- and power-optimal designs (Fig. 10);
@@ -26,8 +27,8 @@ from flapshell import animation
 from flapshell.io import read_results
 from flapshell.plots import save_figure
 
-__all__ = ["load_run", "last_cycle", "plot_convergence", "plot_thickness_maps", "draw_thickness_map",
-           "animate_thickness_history", "plot_phase", "plot_tip_comparison"]
+__all__ = ["load_run", "last_cycle", "plot_convergence", "plot_thickness_maps", "plot_thickness_grid",
+           "draw_thickness_map", "animate_thickness_history", "plot_phase", "plot_tip_comparison"]
 
 _STYLES = {"baseline": dict(color="0.2", ls="-"), "max-thrust": dict(color="tab:red", ls="--"),
            "min-power": dict(color="tab:blue", ls="-.")}
@@ -123,17 +124,41 @@ def plot_thickness_maps(mesh, designs: Mapping[str, np.ndarray], path: str | Pat
     from the root, chord (x) downwards from the leading edge; ``clamped`` node indices are
     marked.
     """
-    n = len(designs)
-    fig = Figure(figsize=(5.2 * n + 0.8, 3.4))
-    axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
-    all_mm = np.concatenate([np.asarray(t, float) * 1e3 for t in designs.values()])
+    plot_thickness_grid(mesh, [list(designs.items())], path, bounds_mm, [clamped], title)
+
+
+def plot_thickness_grid(mesh, rows: Sequence[Sequence[tuple[str, np.ndarray | None]]], path: str | Path,
+                        bounds_mm: tuple[float, float] | None = None, clamped: Sequence | None = None,
+                        title: str = "") -> None:
+    """Thickness maps (mm) in a grid on one colour scale: ``rows`` of ``(label, thickness in
+    m)`` panels (a thickness of None leaves its panel empty, with the label), ``clamped[i]``
+    the clamped node indices marked in row ``i`` (None: none). The scale is ``bounds_mm`` if
+    given, else the designs' range. Each panel is drawn by :func:`draw_thickness_map`.
+    """
+    n_rows, n_cols = len(rows), max(len(r) for r in rows)
+    clamped = list(clamped) if clamped is not None else [None] * n_rows
+    if len(clamped) != n_rows:
+        raise ValueError(f"clamped has {len(clamped)} entries for {n_rows} rows")
+    fig = Figure(figsize=(5.2 * n_cols + 0.8, 3.4 * n_rows))
+    axes = fig.subplots(n_rows, n_cols, squeeze=False)
+    all_mm = np.concatenate([np.asarray(t, float) * 1e3 for r in rows for _, t in r if t is not None])
     vmin, vmax = bounds_mm if bounds_mm is not None else (float(all_mm.min()), float(all_mm.max()))
     pc = None
-    for ax, (label, t) in zip(axes, designs.items(), strict=True):
-        pc, _ = draw_thickness_map(ax, mesh, t, vmin, vmax, clamped)
-        t_mm = np.asarray(t, dtype=float) * 1e3
-        ax.set_title(f"{label}: {t_mm.min():.3g}-{t_mm.max():.3g} mm", fontsize=9)
-    fig.colorbar(pc, ax=list(axes), label="thickness (mm)", shrink=0.9)
+    for i, row in enumerate(rows):
+        for j in range(n_cols):
+            ax = axes[i, j]
+            if j >= len(row):
+                ax.set_axis_off()
+                continue
+            label, t = row[j]
+            if t is None:
+                ax.set_axis_off()
+                ax.set_title(f"{label}: not run", fontsize=9)
+                continue
+            pc, _ = draw_thickness_map(ax, mesh, t, vmin, vmax, clamped[i])
+            t_mm = np.asarray(t, dtype=float) * 1e3
+            ax.set_title(f"{label}: {t_mm.min():.3g}-{t_mm.max():.3g} mm", fontsize=9)
+    fig.colorbar(pc, ax=axes.ravel().tolist(), label="thickness (mm)", shrink=0.9)
     if title:
         fig.suptitle(title)
     _save(fig, path)

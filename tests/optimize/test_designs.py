@@ -70,9 +70,17 @@ def test_stress_study_tables_and_tradeoff(tmp_path):
     for v in limits:
         assert rows[f"max-thrust-stress{v:g}MPa"]["stress_ks_MPa"] <= v * (1 + 1e-4)
     assert rows["max-efficiency"]["eta_change"] > 0
-    assert (tmp_path / "tradeoff.png").stat().st_size > 1000
+    for v in limits:
+        r = rows[f"max-thrust-stress{v:g}MPa"]
+        assert r["CT_gain_kept"] == pytest.approx(r["CT_gain"] / gains[2], rel=1e-12) and 0 < r["CT_gain_kept"] < 1
+    assert rows["max-thrust"]["CT_gain_kept"] is None and rows["max-efficiency"]["CT_gain_kept"] is None
+    for name in ("tradeoff.png", "thickness_maps.png", "tradeoff_maps.png"):
+        assert (tmp_path / name).stat().st_size > 1000, name
+    assert not list(tmp_path.glob(".*.png"))
     text = (tmp_path / "tables.md").read_text()
     assert text.count("\n| 2 |") == 5 and "QUICK run" in text
+    kept = f"{100 * rows['max-thrust-stress22MPa']['CT_gain_kept']:.0f} %"
+    assert f"| {100 * gains[0]:+.1f} % | {kept} |" in text
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["rows"] == json.loads(json.dumps(s["rows"]))
     with pytest.raises(ValueError, match="already holds an optimization"):
