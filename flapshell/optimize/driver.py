@@ -66,7 +66,8 @@ class MMAResult:
     ``x`` is the last evaluated (accepted) design, with its unscaled objective ``f0`` and
     constraints ``fval``; ``kkt`` its KKT residual (see
     :func:`flapshell.optimize.mma.kkt_residual`); ``iterations`` the number of completed
-    iterations; ``converged``/``reason`` the stopping test; ``n_failed_total`` the failed
+    iterations; ``converged``/``reason`` the stopping test (at ``max_iter`` without convergence,
+    the reason says so); ``n_failed_total`` the failed
     evaluations of this call (a resumed run counts from its restart).
     """
 
@@ -280,7 +281,8 @@ def run_mma(evaluate: Callable, x0, xmin, xmax, settings: RunSettings, out_dir,
     logger.warning("stopped at max_iter = %d without convergence", settings.max_iter)
     if prev is None:
         raise ValueError(f"max_iter = {settings.max_iter} leaves nothing to run in {out_dir}")
-    return _result(prev, out_dir, n_failed_total)
+    return replace(_result(prev, out_dir, n_failed_total),
+                   reason=f"max_iter = {settings.max_iter} reached without meeting the stopping rule")
 
 
 def _worse(f0: float, fval, prev: dict, mma: MMASettings, tol: float = 0.0) -> bool:

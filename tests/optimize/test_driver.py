@@ -80,6 +80,7 @@ def test_resume_is_bit_for_bit(tmp_path):
     settings = RunSettings(mma=MMASettings(kkt_tol=0.0, f_tol=0.0), max_iter=12)
     ref = run_mma(toy, TOY_X0, *TOY_BOUNDS, settings, tmp_path / "ref")
     assert ref.iterations == 12
+    assert not ref.converged and ref.reason == "max_iter = 12 reached without meeting the stopping rule"
 
     interrupted = _interrupted_after(4)
     run_dir = tmp_path / "run"
@@ -101,7 +102,7 @@ def test_resume_is_bit_for_bit(tmp_path):
     # Resuming a finished run with a larger budget continues from the last iterate.
     more = run_mma(toy, TOY_X0, *TOY_BOUNDS, RunSettings(mma=settings.mma, max_iter=13),
                    run_dir, resume=True)
-    assert more.iterations == 13
+    assert more.iterations == 13 and more.reason.startswith("max_iter = 13 reached")
 
 
 def test_resume_refuses_other_settings(tmp_path):
