@@ -134,7 +134,8 @@ def _row(case: int, p: Problem, s: dict) -> dict:
             "peak_run_MPa": st["max_von_mises_Pa"] / 1e6,
             "meets_limit": None if p.stress_limit_Pa is None else bool(st["last_cycle_max_von_mises_Pa"]
                                                                        <= p.stress_limit_Pa),
-            "converged": s["converged"], "kkt": s["kkt_residual"], "iterations": s["iterations"],
+            "converged": s["converged"], "kkt": s["kkt_residual"],
+            "kkt_best_multipliers": s["stationarity_residual"], "iterations": s["iterations"],
             "verified": s["verification"]["agrees"]}
 
 
@@ -158,21 +159,24 @@ def _fmt(v, pct: bool = False) -> str:
         return "-"
     if isinstance(v, bool):
         return "yes" if v else "no"
-    return f"{100 * v:+.1f} %" if pct else f"{v:.3g}"
+    return f"{100 * v:+.2f} %" if pct else f"{v:.3g}"
 
 
 def _tables(rows: list[dict], meta: dict) -> str:
     """tables.md: one row per run, each beside its case's unconstrained thrust optimum."""
     head = ["case", "problem", "stress limit (MPa)", "C_T", "of the unconstrained C_T gain", "C_P", "eta", "mass",
-            "KS (MPa)", "peak, last cycle (MPa)", "peak, run (MPa)", "meets limit", "converged (KKT)",
+            "KS (MPa)", "peak, last cycle (MPa)", "peak, run (MPa)", "meets limit", "converged (KKT; best multipliers)",
             "iterations", "verified"]
+    rows = sorted(rows, key=lambda r: (r["case"], r["problem"] != "max-thrust", r["problem"],
+                                       -1.0 if r["limit_MPa"] is None else r["limit_MPa"]))
     lines = ["# Designs that can be built: stress limits and maximum efficiency", "",
              f"flapshell {'QUICK run' if meta['quick'] else 'paper-size run'} ({meta['mesh']}, {meta['time']}, "
              f"at most {meta['max_iter']} MMA iterations, {meta['date']}"
              f"{'; the trade-off runs only' if meta['tradeoff_only'] else ''}). Changes against each case's "
              "uniform 0.5 mm wing; peaks from the independent verification run of the optimum; a stress-limited "
-             "thrust optimum's C_T gain also as a share of its case's unconstrained one. Thickness maps: "
-             "thickness_maps.png, tradeoff_maps.png.", "",
+             "thrust optimum's C_T gain also as a share of its case's unconstrained one; KKT: MMA's residual at "
+             "the last iterate, then the residual with the multipliers that make it smallest (the stopping rule "
+             "accepts either at most kkt_tol). Thickness maps: thickness_maps.png, tradeoff_maps.png.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         if "failed" in r:
@@ -183,7 +187,8 @@ def _tables(rows: list[dict], meta: dict) -> str:
             "-" if r["CT_gain_kept"] is None else f"{100 * r['CT_gain_kept']:.0f} %", _fmt(r["CP_change"], True),
             _fmt(r["eta_change"], True), _fmt(r["mass_change"], True), _fmt(r["stress_ks_MPa"]),
             _fmt(r["peak_last_cycle_MPa"]), _fmt(r["peak_run_MPa"]), _fmt(r["meets_limit"]),
-            f"{_fmt(r['converged'])} ({r['kkt']:.1e})", str(r["iterations"]), _fmt(r["verified"])]) + " |")
+            f"{_fmt(r['converged'])} ({r['kkt']:.1e}; {r['kkt_best_multipliers']:.1e})", str(r["iterations"]),
+            _fmt(r["verified"])]) + " |")
     return "\n".join(lines) + "\n"
 
 

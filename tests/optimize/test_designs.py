@@ -80,7 +80,7 @@ def test_stress_study_tables_and_tradeoff(tmp_path):
     text = (tmp_path / "tables.md").read_text()
     assert text.count("\n| 2 |") == 5 and "QUICK run" in text
     kept = f"{100 * rows['max-thrust-stress22MPa']['CT_gain_kept']:.0f} %"
-    assert f"| {100 * gains[0]:+.1f} % | {kept} |" in text
+    assert f"| {100 * gains[0]:+.2f} % | {kept} |" in text
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk["rows"] == json.loads(json.dumps(s["rows"]))
     with pytest.raises(ValueError, match="already holds an optimization"):
