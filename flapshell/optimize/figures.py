@@ -141,8 +141,13 @@ def plot_thickness_grid(mesh, rows: Sequence[Sequence[tuple[str, np.ndarray | No
         raise ValueError(f"clamped has {len(clamped)} entries for {n_rows} rows")
     fig = Figure(figsize=(5.2 * n_cols + 0.8, 3.4 * n_rows))
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
-    all_mm = np.concatenate([np.asarray(t, float) * 1e3 for r in rows for _, t in r if t is not None])
-    vmin, vmax = bounds_mm if bounds_mm is not None else (float(all_mm.min()), float(all_mm.max()))
+    designs = [np.asarray(t, dtype=float) for r in rows for _, t in r if t is not None]
+    if not designs:
+        raise ValueError("plot_thickness_grid: no design to draw")
+    if bounds_mm is None:
+        all_mm = np.concatenate(designs) * 1e3
+        bounds_mm = (float(all_mm.min()), float(all_mm.max()))
+    vmin, vmax = bounds_mm
     pc = None
     for i, row in enumerate(rows):
         for j in range(n_cols):

@@ -38,7 +38,7 @@ def placeholder_figures(setattr=setattr) -> None:
         Path(path).write_bytes(b"placeholder animation\n")
         return AnimationInfo(Path(path).name, "mp4", len(designs), (320, 192), 4.0, 0.0)
 
-    for name in ("plot_convergence", "plot_thickness_maps", "plot_phase", "plot_tip_comparison"):
+    for name in ("plot_convergence", "plot_thickness_maps", "plot_thickness_grid", "plot_phase", "plot_tip_comparison"):
         setattr(figures, name, placeholder)
     setattr(figures, "animate_thickness_history", placeholder_animation)
 

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 from fake_physics import FakePhysics, max_thrust_optimum, stress
 
+from flapshell.mesh import wing_mesh
+from flapshell.optimize import figures
 from flapshell.optimize.case import optimize_case
 from flapshell.optimize.designs import run_name, stress_study, study_runs
 from flapshell.optimize.problems import with_stress_limit
@@ -25,6 +27,28 @@ def test_the_study_plans_each_run_once():
     assert run_name(with_stress_limit("max-efficiency", 55e6)) == "max-efficiency-stress55MPa"
     only = [(c, run_name(p)) for c, p in study_runs((1, 2), (40.0, 80.0), 2, tradeoff_only=True)]
     assert only == [(2, "max-thrust"), (2, "max-thrust-stress40MPa"), (2, "max-thrust-stress80MPa")]
+
+
+@pytest.mark.figures
+def test_thickness_grid_draws_ragged_rows_and_missing_runs(tmp_path):
+    """The study's map grid: a short row and a run without a design (a failed one) leave their
+    panels empty; two rows draw about twice as tall as one row of the same width; no design is
+    an error.
+    """
+    from PIL import Image
+
+    mesh = wing_mesh(quick_config().wing)
+    t = np.linspace(3e-4, 2e-3, mesh.n_elements)
+    figures.plot_thickness_grid(mesh, [[("a", t), ("b", None)], [("c", 0.5 * t)]], tmp_path / "two.png",
+                                clamped=[None, [0, 1]])
+    figures.plot_thickness_maps(mesh, {"a": t, "b": 0.5 * t}, tmp_path / "one.png")
+    (w2, h2), (w1, h1) = Image.open(tmp_path / "two.png").size, Image.open(tmp_path / "one.png").size
+    assert abs(w2 - w1) < 0.1 * w1 and 1.7 < h2 / h1 < 2.3
+    with pytest.raises(ValueError, match="clamped has 1 entries for 2 rows"):
+        figures.plot_thickness_grid(mesh, [[("a", t)], [("c", t)]], tmp_path / "x.png", clamped=[None])
+    with pytest.raises(ValueError, match="no design to draw"):
+        figures.plot_thickness_grid(mesh, [[("a", None)]], tmp_path / "y.png")
+    assert not (tmp_path / "x.png").exists() and not (tmp_path / "y.png").exists()
 
 
 def test_tradeoff_only_runs_the_curve_alone(tmp_path):
@@ -50,6 +74,7 @@ def test_tradeoff_only_needs_its_case_and_writes_nothing_without_it(tmp_path):
     assert not (tmp_path / "t").exists()
 
 
+@pytest.mark.figures
 def test_stress_study_tables_and_tradeoff(tmp_path):
     """Case 2 on the fake physics, limits between the uniform wing's aggregate (20 MPa) and the
     unconstrained thrust optimum's: every run finishes and is verified, the constrained optima
