@@ -139,7 +139,7 @@ def plot_thickness_grid(mesh, rows: Sequence[Sequence[tuple[str, np.ndarray | No
     clamped = list(clamped) if clamped is not None else [None] * n_rows
     if len(clamped) != n_rows:
         raise ValueError(f"clamped has {len(clamped)} entries for {n_rows} rows")
-    fig = Figure(figsize=(5.2 * n_cols + 0.8, 3.4 * n_rows))
+    fig = Figure(figsize=(5.2 * n_cols + 0.8, 3.0 * n_rows + 0.4), layout="constrained")
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     designs = [np.asarray(t, dtype=float) for r in rows for _, t in r if t is not None]
     if not designs:
