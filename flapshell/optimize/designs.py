@@ -103,7 +103,9 @@ def stress_study(out_dir: str | Path, quick: bool = False, max_iter: int | None 
     plan = study_runs(cases, limits, tradeoff_case, tradeoff_only)
     runs = run_optimizations(out, run_cfg, [(c, p, run_name(p)) for c, p in plan], n_iter, resume, evaluate,
                              forward, workers, progress or (lambda line: None), progress)
-    rows = _gain_kept([_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan])
+    rows = sorted(_gain_kept([_row(c, p, runs[f"case{c}/{run_name(p)}"]) for c, p in plan]),
+                  key=lambda r: (r["case"], r["problem"] != "max-thrust", r["problem"],
+                                 -1.0 if r["limit_MPa"] is None else r["limit_MPa"]))
     if tradeoff_case in cases:
         _plot_tradeoff([r for r in rows if r["case"] == tradeoff_case and r["problem"] == "max-thrust"],
                        out / "tradeoff.png", tradeoff_case)
@@ -140,18 +142,18 @@ def _row(case: int, p: Problem, s: dict) -> dict:
 
 
 def _gain_kept(rows: list[dict]) -> list[dict]:
-    """Each stress-limited thrust row with ``CT_gain_kept``: its C_T gain as a fraction of its
-    case's unconstrained thrust optimum's (None without that row, or for other rows).
+    """The rows with ``CT_gain_kept``: a stress-limited thrust row's C_T gain as a fraction of
+    its case's unconstrained thrust optimum's (None for other rows, or without that optimum).
     """
     free = {r["case"]: r["CT_gain"] for r in rows
             if r["problem"] == "max-thrust" and r["limit_MPa"] is None and "failed" not in r}
-    for r in rows:
-        kept = None
-        if r["problem"] == "max-thrust" and r["limit_MPa"] is not None and "failed" not in r \
-                and free.get(r["case"], 0.0) > 0.0:
-            kept = r["CT_gain"] / free[r["case"]]
-        r["CT_gain_kept"] = kept
-    return rows
+
+    def kept(r: dict) -> float | None:
+        if r["problem"] != "max-thrust" or r["limit_MPa"] is None or "failed" in r or free.get(r["case"], 0.0) <= 0:
+            return None
+        return r["CT_gain"] / free[r["case"]]
+
+    return [{**r, "CT_gain_kept": kept(r)} for r in rows]
 
 
 def _fmt(v, pct: bool = False) -> str:
@@ -163,12 +165,12 @@ def _fmt(v, pct: bool = False) -> str:
 
 
 def _tables(rows: list[dict], meta: dict) -> str:
-    """tables.md: one row per run, each beside its case's unconstrained thrust optimum."""
+    """tables.md: one row per run (in the order of ``rows``), each beside its case's
+    unconstrained thrust optimum.
+    """
     head = ["case", "problem", "stress limit (MPa)", "C_T", "of the unconstrained C_T gain", "C_P", "eta", "mass",
             "KS (MPa)", "peak, last cycle (MPa)", "peak, run (MPa)", "meets limit", "converged (KKT; best multipliers)",
             "iterations", "verified"]
-    rows = sorted(rows, key=lambda r: (r["case"], r["problem"] != "max-thrust", r["problem"],
-                                       -1.0 if r["limit_MPa"] is None else r["limit_MPa"]))
     lines = ["# Designs that can be built: stress limits and maximum efficiency", "",
              f"flapshell {'QUICK run' if meta['quick'] else 'paper-size run'} ({meta['mesh']}, {meta['time']}, "
              f"at most {meta['max_iter']} MMA iterations, {meta['date']}"
@@ -227,25 +229,22 @@ def _plot_designs(out: Path, cfg: Config, plan: list[tuple[int, Problem]], runs:
     """``thickness_maps.png`` (one row per case: the thrust optimum without and with
     :data:`~flapshell.optimize.problems.STRESS_LIMIT_PA`, the max-efficiency design) and
     ``tradeoff_maps.png`` (the trade-off case's thrust optima, unconstrained first, then by
-    rising limit, three to a row), on one colour scale from the lowest bound to 2 mm; a failed
-    run leaves its panel empty.
+    rising limit, three to a row; the other grid's panels in the order of ``plan``), on one
+    colour scale from the lowest bound to 2 mm; a failed run leaves its panel empty.
     """
     mesh = wing_mesh(cfg.wing)
-    planned = {(c, run_name(p)): p for c, p in plan}
 
     def panel(case: int, p: Problem) -> tuple[str, object]:
-        name = run_name(p)
-        label = p.name if p.stress_limit_Pa is None else f"{p.name} <= {p.stress_limit_Pa / 1e6:.3g} MPa"
-        s = runs.get(f"case{case}/{name}", {})
-        t = None if not s or "failed" in s else read_thickness(out / f"case{case}" / name / "thickness.csv",
+        s = runs.get(f"case{case}/{run_name(p)}", {})
+        t = None if not s or "failed" in s else read_thickness(out / f"case{case}" / run_name(p) / "thickness.csv",
                                                                mesh.n_elements)
-        return f"case {case}, {label}", t
+        return f"case {case}, {p.label}", t
 
-    columns = [run_name(p) for p in (get_problem("max-thrust"), with_stress_limit("max-thrust", STRESS_LIMIT_PA),
-                                     get_problem("max-efficiency"))]
+    columns = {run_name(p) for p in (get_problem("max-thrust"), with_stress_limit("max-thrust", STRESS_LIMIT_PA),
+                                     get_problem("max-efficiency"))}
     grids = {}
     cases = list(dict.fromkeys(c for c, _ in plan))
-    rows = [(c, [panel(c, planned[(c, n)]) for n in columns if (c, n) in planned]) for c in cases]
+    rows = [(c, [panel(c, p) for cc, p in plan if cc == c and run_name(p) in columns]) for c in cases]
     rows = [(c, r) for c, r in rows if r]
     if rows:
         grids["thickness_maps.png"] = ([r for _, r in rows], [clamped_nodes(mesh, c) for c, _ in rows],
